@@ -1,0 +1,304 @@
+"""The ``tidal`` command line.
+
+Commands: ``tidal run`` (the default job: casual breath into ``out/casual/``), ``tidal simulate``
+(one style or one test scenario) and ``tidal styles`` (the shipped presets).
+
+Exit status: 0 on success; 2 on bad input (a flag, a config file, a config value, an output folder)
+with one line ``tidal: error: <field> must <rule>, got <value>`` on stderr and no files written;
+3 when the simulation diverges, again with one line and no files; 130 when interrupted.
+All input is checked before the simulation starts, so mistakes are reported at once.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, NoReturn, Sequence
+
+from sim.validate import ConfigError
+
+from . import config
+from .outputs import OutputDir
+
+PROG = "tidal"
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2  #: the status argparse and most Unix tools give a usage error
+EXIT_DIVERGED = 3
+EXIT_INTERRUPTED = 130  #: 128 + SIGINT, as shells report it
+
+DEFAULT_STYLE = "casual"
+DEFAULT_SECONDS = 30.0  #: simulated time of a style run [s]
+DEFAULT_IMPACT_SECONDS = 3.0  #: simulated time of the impact scenario [s]
+DEFAULT_FPS = 60.0  #: recording rate [frames/s]
+DEFAULT_OUT_ROOT = Path("out")
+
+RECORDING_FILE = "recording.npz"
+METRICS_FILE = "metrics.json"
+VOLUME_PLOT_FILE = "volume.png"
+RIBS_PLOT_FILE = "ribs.png"
+
+_UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")  # a style name used as a folder name
+
+
+class UsageError(Exception):
+    """A command-line mistake found by argparse (unknown flag, value not a number, ...)."""
+
+
+class CommandFailed(Exception):
+    """A command could not finish; carries the one-line message and the exit status."""
+
+    def __init__(self, exit_status: int, message: str):
+        super().__init__(message)
+        self.exit_status = exit_status
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake becomes one ``tidal: error:`` line instead of usage text and exit."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+# --------------------------------------------------------------------------------------------
+# Entry point
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``tidal`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        return _fail(EXIT_BAD_INPUT, str(err))
+    except SystemExit as done:  # --help prints and exits through argparse
+        return done.code if isinstance(done.code, int) else EXIT_OK
+    try:
+        return args.handler(args)
+    except ConfigError as err:
+        return _fail(EXIT_BAD_INPUT, str(err))
+    except CommandFailed as err:
+        return _fail(err.exit_status, str(err))
+    except KeyboardInterrupt:
+        return _fail(EXIT_INTERRUPTED, "interrupted")
+
+
+def _fail(status: int, message: str) -> int:
+    # Exactly one line, whatever the message holds, so scripts can grep it and humans read it.
+    print(f"{PROG}: error: {' '.join(message.splitlines())}", file=sys.stderr)
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of all ``tidal`` commands."""
+    parser = _Parser(prog=PROG, description="Physically based human breathing, turned into "
+                                             "breath offsets for characters.")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    run = commands.add_parser("run", help="simulate the casual breath into out/casual/ and report",
+                              description="The default job: simulate a breath style (casual unless "
+                                          "--style says otherwise) and report its metrics.")
+    _add_simulation_flags(run)
+    run.set_defaults(handler=_cmd_run)
+
+    simulate = commands.add_parser("simulate", help="simulate one breath style or a test scenario",
+                                   description="Simulate a breath style and write recording.npz, "
+                                               "metrics.json, volume.png and ribs.png.")
+    _add_simulation_flags(simulate)
+    simulate.add_argument("--scenario", choices=sorted(_SCENARIOS),
+                          help="run a test scenario instead of a breath: impact (a blow to the "
+                               "belly; writes impact.json into out/impact/ unless --out is given; "
+                               "uses --seconds, --anatomy and --set only)")
+    simulate.set_defaults(handler=_cmd_simulate)
+
+    styles = commands.add_parser("styles", help="list the breath-style presets and their values")
+    styles.set_defaults(handler=_cmd_styles)
+    return parser
+
+
+def _add_simulation_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--style", default=DEFAULT_STYLE, metavar="NAME|FILE.toml",
+                        help=f"a preset ({', '.join(config.preset_names())}) or a style TOML file "
+                             f"(default {DEFAULT_STYLE})")
+    parser.add_argument("--seconds", type=float, default=None, metavar="S",
+                        help=f"simulated time after warm-up [s] (default {DEFAULT_SECONDS:g}; "
+                             f"{DEFAULT_IMPACT_SECONDS:g} for --scenario impact)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, metavar="N",
+                        help=f"recorded frames per second (default {DEFAULT_FPS:g})")
+    parser.add_argument("--warmup", type=float, default=None, metavar="S",
+                        help="simulated settling time before recording starts [s] "
+                             "(default: the simulation's own)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="output folder (default out/<style>)")
+    parser.add_argument("--anatomy", default=None, metavar="FILE.toml",
+                        help=f"anatomy config (default: the shipped {config.DEFAULT_ANATOMY_FILE})")
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, VALUE in TOML syntax; repeatable. Keys name "
+                             "the anatomy (muscles.intercostals.kpe=40) or, prefixed with style., "
+                             "the breath style (style.rate_bpm=20)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success, no progress bar")
+
+
+# --------------------------------------------------------------------------------------------
+# Commands
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    # For now the whole job is one simulated style; skinning and export stages join it later.
+    args.scenario = None
+    return _cmd_simulate(args)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    seconds_default = DEFAULT_IMPACT_SECONDS if args.scenario else DEFAULT_SECONDS
+    seconds = _positive("--seconds", seconds_default if args.seconds is None else args.seconds)
+    fps = _positive("--fps", args.fps)
+    warmup = None if args.warmup is None else _non_negative("--warmup", args.warmup)
+    for item in args.sets:  # syntax first, before any file is read
+        config.parse_override(item)
+    style_sets, anatomy_sets = config.split_overrides(args.sets)
+
+    if args.scenario:
+        return _SCENARIOS[args.scenario](args, seconds, anatomy_sets)
+
+    style = config.load_style(args.style, style_sets)
+    out_folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(style.name)
+    with OutputDir(out_folder) as out:
+        model = _build_model(args.anatomy, anatomy_sets)
+        # Imported after all input is validated: bad input never waits for (or depends on) them.
+        from sim.measure import compute_metrics, target_rows
+        from sim.simulate import simulate
+
+        from .plots import plot_ribs, plot_volume
+
+        started = time.perf_counter()
+        recording = _unless_diverged(simulate, model, style, seconds, fps=fps, warmup_s=warmup,
+                                     progress=not args.quiet)
+        wall_seconds = time.perf_counter() - started
+        metrics = compute_metrics(recording, model, style, wall_seconds)
+
+        recording.save_npz(out.path(RECORDING_FILE))
+        out.write_json(METRICS_FILE, metrics)
+        plot_volume({style.name: recording}, out.path(VOLUME_PLOT_FILE))
+        plot_ribs(recording, out.path(RIBS_PLOT_FILE))
+    if not args.quiet:
+        print(_run_summary(style.name, metrics))
+        print(format_target_table(target_rows(metrics)))
+        print(f"wrote {_written_list(out_folder, out.written)}")
+    return EXIT_OK
+
+
+def _run_impact(args: argparse.Namespace, seconds: float, anatomy_sets: list[str]) -> int:
+    """The impact scenario: a blow to the belly; the gut must keep its volume (paper Sec. 6)."""
+    out_folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / "impact"
+    with OutputDir(out_folder) as out:
+        model = _build_model(args.anatomy, anatomy_sets)
+        from sim.scenarios import run_impact
+
+        result = _unless_diverged(run_impact, model, seconds=seconds)
+        out.write_json("impact.json", result)
+    if not args.quiet:
+        error = result.get("gut_volume_error_max")
+        shown = "n/a" if error is None else f"{100.0 * float(error):.2f} %"
+        print(f"impact: largest gut volume error through the impact {shown}")
+        print(f"wrote {_written_list(out_folder, out.written)}")
+    return EXIT_OK
+
+
+#: test scenarios of ``tidal simulate --scenario``, by name
+_SCENARIOS: dict[str, Callable[[argparse.Namespace, float, list[str]], int]] = {"impact": _run_impact}
+
+
+def _cmd_styles(args: argparse.Namespace) -> int:
+    styles = [config.load_style(name) for name in config.preset_names()]
+    header = ("style", "rate [b/min]", "inhale:exhale", "diaphragm r", "intercostals r", "rectus r")
+    rows = [(s.name, f"{s.rate_bpm:g}", f"{s.inhale_exhale_ratio:.2f}",
+             f"{s.diaphragm_r:.2f} ({s.diaphragm_waveform})",
+             f"{s.intercostal_r_mean:.2f} ± {s.intercostal_r_amplitude:.2f} ({s.intercostal_waveform})",
+             "off" if s.rectus_r is None else f"{s.rectus_r:.2f} (exhale)") for s in styles]
+    print(_format_table(header, rows))
+    for style in styles:
+        print(f"  {style.name}: {style.description}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _positive(flag: str, value: float) -> float:
+    """``value`` if it is a finite number > 0, else ConfigError naming ``flag``."""
+    if not math.isfinite(value):
+        raise ConfigError(flag, "be a finite number", value)
+    if value <= 0:
+        raise ConfigError(flag, "be positive", value)
+    return value
+
+
+def _non_negative(flag: str, value: float) -> float:
+    """``value`` if it is a finite number >= 0, else ConfigError naming ``flag``."""
+    if not math.isfinite(value):
+        raise ConfigError(flag, "be a finite number", value)
+    if value < 0:
+        raise ConfigError(flag, "be non-negative", value)
+    return value
+
+
+def _build_model(anatomy_path: str | None, anatomy_sets: list[str]) -> Any:
+    """Validate the anatomy config, then build the torso model (which checks it further)."""
+    anatomy = config.load_anatomy(anatomy_path, anatomy_sets)
+    from sim.anatomy import build_torso
+
+    return build_torso(anatomy)
+
+
+def _unless_diverged(run: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """Call a simulation; a divergence becomes a one-line CommandFailed with exit status 3."""
+    from sim.simulate import SimulationDiverged
+
+    try:
+        return run(*args, **kwargs)
+    except SimulationDiverged as err:
+        message = str(err)
+        if not message.startswith("simulation diverged"):  # say when and where, once
+            message = f"simulation diverged at t = {err.time_s:.3f} s in {err.group}: {message}"
+        raise CommandFailed(EXIT_DIVERGED, message) from err
+
+
+def _folder_name(style_name: str) -> str:
+    # A user style may be named anything; keep the default folder a single safe path component.
+    return _UNSAFE_FOLDER_CHARS.sub("_", style_name).strip("._") or "style"
+
+
+def _run_summary(style_name: str, metrics: dict[str, Any]) -> str:
+    return (f"{style_name}: {metrics['sim_seconds']:.1f} s simulated in {metrics['wall_seconds']:.1f} s "
+            f"({metrics['real_time_factor']:.2f}x real time)")
+
+
+def format_target_table(rows: Sequence[tuple[str, str, str, bool | None]]) -> str:
+    """Target rows (quantity, measured, target, met) as an aligned text table.
+
+    ``met`` True/False prints as ``met``/``NOT met``; None (no target, for information) as ``-``.
+    """
+    verdicts = {True: "met", False: "NOT met", None: "-"}
+    return _format_table(("quantity", "measured", "target", "verdict"),
+                         [(quantity, measured, target, verdicts[met])
+                          for quantity, measured, target, met in rows])
+
+
+def _format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    widths = [max(len(str(row[i])) for row in [header, *rows]) for i in range(len(header))]
+    lines = ["  ".join(str(cell).ljust(width) for cell, width in zip(row, widths)).rstrip()
+             for row in [header, *rows]]
+    return "\n".join(lines)
+
+
+def _written_list(folder: Path, written: Sequence[Path]) -> str:
+    names = ", ".join(path.relative_to(folder).as_posix() for path in written)
+    return f"{folder.as_posix()}/: {names}"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,67 @@
+"""Pictures of a run, after the paper's figures: lung volume (Fig. 6) and rib rotations (Fig. 9).
+
+Plots are deterministic so they can be compared byte for byte: the Agg renderer, matplotlib's
+default style whatever the user's matplotlibrc says, a fixed size and resolution, and no
+software/date metadata in the PNG.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+import matplotlib.style
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from sim.recording import Recording
+
+FIGURE_SIZE_IN = (8.0, 4.5)  #: width, height [inch]
+FIGURE_DPI = 100  #: so every PNG is 800 x 450 pixels
+PNG_METADATA = {"Software": None}  # matplotlib would otherwise stamp its version into the file
+RIBS_PER_SIDE = 10
+RIGHT_RIB_COLUMNS = slice(10, 20)  #: rib_angles_deg holds left ribs 1..10, then right ribs 1..10
+
+
+def plot_volume(recordings: Mapping[str, Recording], path: str | Path) -> None:
+    """Lung volume [L] over time [s], one line per recording (labelled by its key), as PNG."""
+    if not recordings:
+        raise ValueError("recordings must hold at least one recording, got none")
+    with matplotlib.style.context("default"):
+        figure, axes = _new_figure()
+        for label, recording in recordings.items():
+            axes.plot(recording.time, recording.lung_volume_l, label=label, linewidth=1.5)
+        axes.set_xlabel("time [s]")
+        axes.set_ylabel("lung volume [L]")
+        axes.set_title("Lung volume")
+        axes.grid(True, alpha=0.3)
+        axes.legend(loc="best")
+        _save(figure, path)
+
+
+def plot_ribs(recording: Recording, path: str | Path) -> None:
+    """Rotation of the right ribs 1-10 about their joints [deg] over time [s], as PNG."""
+    angles = recording.rib_angles_deg[:, RIGHT_RIB_COLUMNS]
+    with matplotlib.style.context("default"):
+        figure, axes = _new_figure()
+        colours = matplotlib.colormaps["viridis"].resampled(RIBS_PER_SIDE)
+        for rib in range(RIBS_PER_SIDE):
+            axes.plot(recording.time, angles[:, rib], color=colours(rib), label=str(rib + 1),
+                      linewidth=1.2)
+        axes.set_xlabel("time [s]")
+        axes.set_ylabel("rib rotation [deg]")
+        axes.set_title("Rib rotations (right side)")
+        axes.grid(True, alpha=0.3)
+        axes.legend(title="rib", loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+        _save(figure, path)
+
+
+def _new_figure():
+    # A bare Figure with its own Agg canvas: no pyplot, so no global figure state and no GUI backend.
+    figure = Figure(figsize=FIGURE_SIZE_IN, dpi=FIGURE_DPI, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure, figure.add_subplot()
+
+
+def _save(figure: Figure, path: str | Path) -> None:
+    figure.savefig(path, format="png", dpi=FIGURE_DPI, metadata=PNG_METADATA)

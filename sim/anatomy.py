@@ -1,0 +1,510 @@
+"""Procedural adult torso: anatomy config (TOML) → TorsoModel.
+
+Builds the rigid skeleton of Sec. 5 (spine/head, 10 ribs per side on ball joints, sternum on
+cartilage springs), the soft gut of Sec. 6 (abdominal wall, fixed back and bottom, diaphragm dome on
+top), the muscle groups of Table 1 and the attachment springs of Table 2, and the closed thorax surface
+whose volume is the lung cavity. Frame: Y up, +Z forward, +X the body's left; SI units.
+
+Rib ring model: rib i lies on a tilted ellipse ("rib ring") of half width a_i and half depth b_i whose
+back touches z = back_z; the ring's plane slopes down towards the front by slope_i. Around the ring,
+theta = 0 is the front midline and theta = pi the back midline, x = a sin(theta) (left positive).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import validate as v
+from .control import (CHANNEL_DIAPHRAGM, CHANNEL_INNER_INTERCOSTAL, CHANNEL_OUTER_INTERCOSTAL,
+                      CHANNEL_RECTUS, PASSIVE)
+from .model import TorsoModel
+from .rigid import RigidBodySpec, build_mjcf
+
+MUSCLE_GROUPS = ("intercostals", "diaphragm", "rectus", "transversus_obliques")
+SPRING_GROUPS = ("sternum_cartilage", "gut_ribs")
+GROUP_NAMES = ("outer_intercostals", "inner_intercostals", "diaphragm", "rectus",
+               "transversus_obliques", "sternum_cartilage", "gut_ribs")
+STERNAL_RIBS = 7  #: ribs 1..7 reach the sternum through their cartilage; 8..10 join the rib above
+#: m; the sternum is a plate about 4 cm wide: its inertia about its long axis must reflect that, or the
+#: cartilage springs at its edges make a twist mode too fast for a 1 ms step.
+STERNUM_HALF_WIDTH = 0.02
+#: Attachment points along a rib snap to this many steps of its length, so the outer and inner
+#: intercostals of neighbouring gaps share anchors (fewer points to move each step).
+RIB_ATTACHMENT_GRID = 40
+DOME_INNER_SCALE = 0.3  #: size of the dome's innermost ring relative to the rim
+
+
+@dataclass(frozen=True)
+class AnatomyConfig:
+    """A validated anatomy config; ``data`` is the TOML mapping (all values checked)."""
+
+    data: dict
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "AnatomyConfig":
+        """Check every field the builder reads. Raises ConfigError naming field, rule and value."""
+        v.no_unknown_keys(data, "", {"gravity", "timestep", "spine", "ribs", "sternum", "gut", "muscles"})
+        v.number(data, "gravity", "", lo=0.0)
+        v.number(data, "timestep", "", lo=1e-5, hi=5e-3)
+        spine = v.sub_table(data, "spine", "")
+        v.no_unknown_keys(spine, "spine", {"mass", "com", "inertia", "ground_stiffness", "ground_damping",
+                                           "ground_rot_stiffness", "ground_rot_damping"})
+        v.number(spine, "mass", "spine", lo=0.0, lo_open=True)
+        v.vector(spine, "com", "spine", 3)
+        inertia = v.vector(spine, "inertia", "spine", 3)
+        if min(inertia) <= 0:
+            raise v.ConfigError("spine.inertia", "be positive", list(inertia))
+        for key in ("ground_stiffness", "ground_damping", "ground_rot_stiffness", "ground_rot_damping"):
+            v.number(spine, key, "spine", lo=0.0)
+        ribs = v.sub_table(data, "ribs", "")
+        v.no_unknown_keys(ribs, "ribs", {"count", "mass", "head_height_top", "head_spacing", "joint_offset",
+                                         "back_z", "half_width", "half_depth", "slope_deg", "front_end_x",
+                                         "joint_friction", "joint_stiffness"})
+        n = v.integer(ribs, "count", "ribs", lo=10, hi=10)
+        v.number(ribs, "mass", "ribs", lo=0.0, lo_open=True)
+        v.number(ribs, "head_height_top", "ribs", lo=0.2, hi=1.5)
+        v.number(ribs, "head_spacing", "ribs", lo=0.005, hi=0.06)
+        v.number(ribs, "joint_offset", "ribs", lo=0.0, hi=0.05)
+        v.number(ribs, "back_z", "ribs", lo=-0.1, hi=0.0)
+        for key, lo, hi in (("half_width", 0.03, 0.3), ("half_depth", 0.02, 0.25),
+                            ("slope_deg", 0.0, 60.0), ("front_end_x", 0.005, 0.2)):
+            vals = v.vector(ribs, key, "ribs", n)
+            for k, x in enumerate(vals):
+                if not lo <= x <= hi:
+                    raise v.ConfigError(f"ribs.{key}[{k}]", f"be in [{lo:g}, {hi:g}]", x)
+        widths = ribs["half_width"]
+        for k in range(n):
+            if ribs["front_end_x"][k] >= widths[k] * 0.95 or ribs["joint_offset"] >= widths[k] * 0.5:
+                raise v.ConfigError(f"ribs.front_end_x[{k}]", "stay well inside the rib's half width",
+                                    ribs["front_end_x"][k])
+        v.number(ribs, "joint_friction", "ribs", lo=0.0)
+        for k, x in enumerate(v.vector(ribs, "joint_stiffness", "ribs", n)):
+            if x < 0:
+                raise v.ConfigError(f"ribs.joint_stiffness[{k}]", "be non-negative", x)
+        sternum = v.sub_table(data, "sternum", "")
+        v.no_unknown_keys(sternum, "sternum", {"mass", "xiphoid_length"})
+        v.number(sternum, "mass", "sternum", lo=0.0, lo_open=True)
+        v.number(sternum, "xiphoid_length", "sternum", lo=0.0, hi=0.1)
+        gut = v.sub_table(data, "gut", "")
+        v.no_unknown_keys(gut, "gut", {"wall_mass", "floor_height", "floor_half_width", "floor_half_depth",
+                                       "floor_center_z", "belly_bulge", "wall_rings", "fixed_back_deg",
+                                       "dome_rings", "dome_apex_height", "around", "kappa", "gravity", "damping_rate"})
+        v.number(gut, "damping_rate", "gut", lo=0.0)
+        if not isinstance(gut.get("gravity", False), bool):
+            raise v.ConfigError("gut.gravity", "be true or false", gut.get("gravity"))
+        v.number(gut, "wall_mass", "gut", lo=0.0, lo_open=True)
+        v.number(gut, "floor_height", "gut", lo=0.0, hi=0.3)
+        v.number(gut, "floor_half_width", "gut", lo=0.03, hi=0.3)
+        v.number(gut, "floor_half_depth", "gut", lo=0.03, hi=0.3)
+        v.number(gut, "floor_center_z", "gut", lo=-0.1, hi=0.2)
+        v.number(gut, "belly_bulge", "gut", lo=0.0, hi=0.1)
+        v.integer(gut, "wall_rings", "gut", lo=3, hi=40)
+        v.number(gut, "fixed_back_deg", "gut", lo=0.0, hi=120.0)
+        v.integer(gut, "dome_rings", "gut", lo=2, hi=40)
+        v.number(gut, "dome_apex_height", "gut", lo=0.1, hi=1.5)
+        around = v.integer(gut, "around", "gut", lo=8, hi=128)
+        if around % 4:
+            raise v.ConfigError("gut.around", "be a multiple of 4 (left/right and front/back symmetry)", around)
+        v.number(gut, "kappa", "gut", lo=0.0, lo_open=True)
+        muscles = v.sub_table(data, "muscles", "")
+        v.no_unknown_keys(muscles, "muscles", {"rectus_columns_deg", "intercostals_per_gap",
+                                               *MUSCLE_GROUPS, *SPRING_GROUPS})
+        v.number(muscles, "rectus_columns_deg", "muscles", lo=5.0, hi=90.0)
+        v.integer(muscles, "intercostals_per_gap", "muscles", lo=2, hi=60)
+        for group in MUSCLE_GROUPS + SPRING_GROUPS:
+            gains = v.sub_table(muscles, group, "muscles")
+            keys = {"kac", "kpe", "b"} if group in MUSCLE_GROUPS else {"kpe", "b"}
+            v.no_unknown_keys(gains, f"muscles.{group}", keys)
+            for key in sorted(keys):
+                v.number(gains, key, f"muscles.{group}", lo=0.0)
+        return cls(data=_plain(data))
+
+
+def _plain(obj: Any) -> Any:
+    """Deep-copy a TOML mapping into plain dicts/lists (JSON-able, hashable by content)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(x) for k, x in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(x) for x in obj]
+    return obj
+
+
+# --------------------------------------------------------------------------------------------
+class _Builder:
+    """Accumulates anchors and elements while the torso is laid out."""
+
+    def __init__(self) -> None:
+        self.anchor_body: list[int] = []
+        self.anchor_rest: list[np.ndarray] = []
+        self._index: dict[tuple, int] = {}
+
+    def anchor(self, body: int, rest: np.ndarray) -> int:
+        """Index of the anchor at ``rest`` [m] on ``body``; points met twice share one anchor."""
+        rest = np.asarray(rest, dtype=np.float64)
+        key = (body, *np.round(rest, 9))
+        if key not in self._index:
+            self._index[key] = len(self.anchor_body)
+            self.anchor_body.append(body)
+            self.anchor_rest.append(rest)
+        return self._index[key]
+
+
+
+class RibRing:
+    """Geometry of rib i's ring (see module docstring). All lengths in metres."""
+
+    def __init__(self, head_y: float, a: float, b: float, slope_deg: float, back_z: float):
+        self.head_y, self.a, self.b = head_y, a, b
+        self.tan_slope = math.tan(math.radians(slope_deg))
+        self.back_z = back_z
+        self.center_z = back_z + b
+
+    def point(self, theta: np.ndarray | float) -> np.ndarray:
+        """Points on the ring at angles theta; shape (..., 3)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        x = self.a * np.sin(theta)
+        z = self.center_z + self.b * np.cos(theta)
+        y = self.head_y - self.tan_slope * (z - self.back_z)
+        return np.stack([x, y, z], axis=-1)
+
+    def theta_at_x(self, x_abs: float, front: bool) -> float:
+        """Left-side angle where |x| = x_abs, on the front (theta < pi/2) or back half."""
+        s = math.asin(min(x_abs / self.a, 1.0))
+        return s if front else math.pi - s
+
+
+def build_torso(cfg: AnatomyConfig) -> TorsoModel:
+    """Lay out the torso described by ``cfg`` and return the immutable model."""
+    d = cfg.data
+    rib_cfg, gut_cfg, mus = d["ribs"], d["gut"], d["muscles"]
+    n_ribs = int(rib_cfg["count"])
+    around = int(gut_cfg["around"])
+    thetas = 2.0 * math.pi * (np.arange(around) + 0.5) / around  # no point on a midline
+
+    rings = [RibRing(rib_cfg["head_height_top"] - k * rib_cfg["head_spacing"], rib_cfg["half_width"][k],
+                     rib_cfg["half_depth"][k], rib_cfg["slope_deg"][k], rib_cfg["back_z"])
+             for k in range(n_ribs)]
+
+    # ---- rigid bodies: 1 spine, 2..11 left ribs, 12..21 right ribs, 22 sternum -------------------
+    spine_id, sternum_id = 1, 2 + 2 * n_ribs
+    left_id = lambda k: 2 + k          # noqa: E731  (rib k = 0..9 is anatomical rib k+1)
+    right_id = lambda k: 2 + n_ribs + k  # noqa: E731
+    side_sign = {left_id(k): 1.0 for k in range(n_ribs)} | {right_id(k): -1.0 for k in range(n_ribs)}
+
+    rib_span = []  # (theta_head, theta_front) on the left side per rib
+    for k, ring in enumerate(rings):
+        rib_span.append((ring.theta_at_x(rib_cfg["joint_offset"], front=False),
+                         ring.theta_at_x(rib_cfg["front_end_x"][k], front=True)))
+
+    def rib_point(k: int, side: float, s: float) -> np.ndarray:
+        """Point at parameter s (0 = head, 1 = anterior end) along rib k on side +1 (left) / -1."""
+        th_head, th_front = rib_span[k]
+        p = rings[k].point(th_head + s * (th_front - th_head))
+        return p * np.array([side, 1.0, 1.0])
+
+    bodies: list[RigidBodySpec] = []
+    spine_com = np.array(d["spine"]["com"], dtype=np.float64)
+    bodies.append(RigidBodySpec(name="spine", parent=0, origin=spine_com, mass=d["spine"]["mass"],
+                                com=spine_com, inertia=np.diag(d["spine"]["inertia"]), joint="ground",
+                                polyline=np.array([[0, 0.05, 0.0], [0, 0.62, 0.0], [0, 0.72, 0.03]])))
+    samples = np.linspace(0.0, 1.0, 41)
+    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
+        for k in range(n_ribs):
+            curve = np.array([rib_point(k, side, s) for s in samples])
+            bodies.append(RigidBodySpec(
+                name=f"rib_{'l' if side > 0 else 'r'}{k + 1}", parent=spine_id, origin=curve[0],
+                mass=rib_cfg["mass"], com=None, inertia=None, joint="ball", polyline=curve, rib_number=k + 1))
+    front = [rings[k].point(0.0) for k in range(STERNAL_RIBS)]
+    st_top, st_bottom = front[0] + [0, 0.01, 0.005], front[-1] + [0, -d["sternum"]["xiphoid_length"], 0.01]
+    st_curve = np.linspace(st_top, st_bottom, 12)
+    bodies.append(RigidBodySpec(name="sternum", parent=0, origin=st_curve.mean(axis=0), mass=d["sternum"]["mass"],
+                                com=None, inertia=None, joint="free", polyline=st_curve,
+                                radius=STERNUM_HALF_WIDTH))
+    bodies = [b.with_rod_inertia() for b in bodies]
+    body_origin = {i + 1: b.origin for i, b in enumerate(bodies)}
+
+    B = _Builder()
+
+    def anchor(body: int, rest: np.ndarray) -> int:
+        return B.anchor(body, rest)
+
+    # ---- rib-ring anchors: where each ring point is bound ------------------------------------
+    def ring_binding(k: int, theta: float) -> int:
+        th_head, _ = rib_span[k]
+        p_x = math.sin(theta)
+        if abs(theta - math.pi) < (math.pi - th_head):
+            return spine_id
+        ring = rings[k]
+        if k < STERNAL_RIBS and math.cos(theta) > 0 and abs(ring.a * p_x) < rib_cfg["front_end_x"][k]:
+            return sternum_id
+        return left_id(k) if p_x > 0 else right_id(k)
+
+    ring_anchor = np.zeros((n_ribs, around), dtype=np.int64)
+    for k in range(n_ribs):
+        for j, th in enumerate(thetas):
+            ring_anchor[k, j] = anchor(ring_binding(k, th), rings[k].point(th))
+    apex_anchor = anchor(spine_id, np.array([0.0, rings[0].head_y + 0.025, rings[0].center_z - 0.01]))
+
+    # ---- gut vertices: wall rings 0..W (0 = pelvic floor, W = rim at the costal margin), dome -------
+    W, D = int(gut_cfg["wall_rings"]), int(gut_cfg["dome_rings"])
+    rim = np.array([rings[-1].point(th) for th in thetas])
+    floor = np.stack([gut_cfg["floor_half_width"] * np.sin(thetas), np.full(around, gut_cfg["floor_height"]),
+                      gut_cfg["floor_center_z"] + gut_cfg["floor_half_depth"] * np.cos(thetas)], axis=1)
+    axis_xz = np.array([0.0, (floor[:, 2].mean() + rim[:, 2].mean()) / 2])
+    verts: list[np.ndarray] = []
+    free: list[bool] = []
+    wall_index = np.zeros((W + 1, around), dtype=np.int64)
+    fixed_back = math.radians(gut_cfg["fixed_back_deg"])
+    for r in range(W + 1):
+        t = r / W
+        for j, th in enumerate(thetas):
+            p = (1 - t) * floor[j] + t * rim[j]
+            radial = np.array([p[0] - axis_xz[0], 0.0, p[2] - axis_xz[1]])
+            radial /= np.linalg.norm(radial) + 1e-12
+            p = p + gut_cfg["belly_bulge"] * math.sin(math.pi * t) * (0.5 + 0.5 * math.cos(th)) * radial
+            wall_index[r, j] = len(verts)
+            verts.append(p)
+            is_back = abs(th - math.pi) < fixed_back
+            free.append(r == W or (r > 0 and not is_back))
+    floor_center = len(verts)
+    verts.append(np.array([0.0, gut_cfg["floor_height"], gut_cfg["floor_center_z"]]))
+    free.append(False)
+    rim_center = rim.mean(axis=0)
+    apex_y = gut_cfg["dome_apex_height"]
+    dome_index = np.zeros((D, around), dtype=np.int64)
+    for q in range(D):
+        # horizontal scale from 1 at the rim to DOME_INNER_SCALE at the last ring: the central tendon
+        # stays a flat sheet of a few large faces instead of a fan of tiny, easily wrinkled ones
+        s = 1.0 - (1.0 - DOME_INNER_SCALE) * (q + 1) / D
+        for j in range(around):
+            p = rim_center + s * (rim[j] - rim_center)
+            p[1] = apex_y - (apex_y - rim[j, 1]) * s * s
+            dome_index[q, j] = len(verts)
+            verts.append(p)
+            free.append(True)
+    dome_apex = len(verts)
+    verts.append(np.array([rim_center[0], apex_y, rim_center[2]]))
+    free.append(True)
+    gut_rest = np.array(verts)
+    gut_free = np.array(free)
+
+    faces: list[tuple[int, int, int]] = []
+
+    def band(lower: np.ndarray, upper: np.ndarray) -> None:
+        for j in range(around):
+            jn = (j + 1) % around
+            faces.append((lower[j], lower[jn], upper[jn]))
+            faces.append((lower[j], upper[jn], upper[j]))
+
+    for r in range(W):
+        band(wall_index[r], wall_index[r + 1])
+    band(wall_index[W], dome_index[0])
+    for q in range(D - 1):
+        band(dome_index[q], dome_index[q + 1])
+    for j in range(around):
+        faces.append((dome_index[-1, j], dome_index[-1, (j + 1) % around], dome_apex))
+        faces.append((wall_index[0, (j + 1) % around], wall_index[0, j], floor_center))
+    gut_faces = _orient_outward(np.array(faces, dtype=np.int32), gut_rest)
+    gut_volume = signed_volume_np(gut_rest, gut_faces)
+
+    # Element endpoints are recorded as ("a", anchor) or ("g", vertex) and resolved at the end.
+    elements: list[tuple] = []
+
+    def add(end_i: tuple, end_j: tuple, group: str, channel: int, gains: Mapping[str, float],
+            tension_only: bool = True) -> None:
+        elements.append((end_i, end_j, group, channel, gains, tension_only))
+
+    def pos(end: tuple) -> np.ndarray:
+        return B.anchor_rest[end[1]] if end[0] == "a" else gut_rest[end[1]]
+
+    # ---- intercostals (Fig. 3): outer run down and forward, inner down and back -----------------
+    n_ic = int(mus["intercostals_per_gap"])
+    ic = mus["intercostals"]
+    shift = 0.075  # rib-parameter offset of the lower attachment: fibres at about 45 deg to the ribs
+    snap = lambda s: round(s * RIB_ATTACHMENT_GRID) / RIB_ATTACHMENT_GRID  # noqa: E731
+    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
+        for k in range(n_ribs - 1):
+            for s in np.linspace(0.06, 0.80, n_ic):           # outer: tubercle to costochondral junction
+                up = anchor(id_of(k), rib_point(k, side, snap(s)))
+                lo = anchor(id_of(k + 1), rib_point(k + 1, side, snap(min(s + shift, 1.0))))
+                add(("a", up), ("a", lo), "outer_intercostals", CHANNEL_OUTER_INTERCOSTAL, ic)
+            for s in np.linspace(0.22, 0.98, n_ic):           # inner: rib angle to sternum
+                up = anchor(id_of(k), rib_point(k, side, snap(s)))
+                lo = anchor(id_of(k + 1), rib_point(k + 1, side, snap(max(s - shift, 0.0))))
+                add(("a", up), ("a", lo), "inner_intercostals", CHANNEL_INNER_INTERCOSTAL, ic)
+
+    # ---- costal cartilage (Table 2 sternum springs): a small truss per rib end -----------------
+    cart = mus["sternum_cartilage"]
+    st_line = lambda y: st_top + (st_bottom - st_top) * (st_top[1] - y) / (st_top[1] - st_bottom[1])  # noqa: E731
+    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
+        for k in range(n_ribs):
+            tip = rib_point(k, side, 1.0)
+            near = rib_point(k, side, 0.9)
+            a_tip, a_near = anchor(id_of(k), tip), anchor(id_of(k), near)
+            if k < STERNAL_RIBS:
+                # on the sternum's edge, not its centre line, so the cartilage also resists its twist
+                edge = np.array([side * STERNUM_HALF_WIDTH * 0.75, 0.0, 0.0])
+                targets = [anchor(sternum_id, st_line(tip[1]) + edge),
+                           anchor(sternum_id, st_line(tip[1] + 0.015) + edge),
+                           anchor(sternum_id, st_line(tip[1] - 0.015) + edge)]
+                add(("a", a_tip), ("a", targets[0]), "sternum_cartilage", PASSIVE, cart, False)
+                add(("a", a_tip), ("a", targets[1]), "sternum_cartilage", PASSIVE, cart, False)
+                add(("a", a_near), ("a", targets[2]), "sternum_cartilage", PASSIVE, cart, False)
+            else:  # false ribs: cartilage joins the rib above near its anterior end
+                above = [anchor(id_of(k - 1), rib_point(k - 1, side, s)) for s in (0.88, 0.96, 1.0)]
+                add(("a", a_tip), ("a", above[0]), "sternum_cartilage", PASSIVE, cart, False)
+                add(("a", a_tip), ("a", above[1]), "sternum_cartilage", PASSIVE, cart, False)
+                add(("a", a_near), ("a", above[2]), "sternum_cartilage", PASSIVE, cart, False)
+
+    # ---- diaphragm rim to the costal margin (Table 2 gut-rib springs, zero rest length) ----------
+    for j in range(around):
+        add(("g", int(wall_index[W, j])), ("a", int(ring_anchor[-1, j])), "gut_ribs", PASSIVE,
+            mus["gut_ribs"], False)
+
+    # ---- diaphragm: radial fibres rim → central tendon, circumferential passive links ----------
+    dia = mus["diaphragm"]
+    for j in range(around):
+        chain = [int(wall_index[W, j])] + [int(dome_index[q, j]) for q in range(D)] + [dome_apex]
+        for p, q in zip(chain[:-1], chain[1:]):
+            add(("g", p), ("g", q), "diaphragm", CHANNEL_DIAPHRAGM, dia)
+    for q in range(D):
+        for j in range(around):
+            add(("g", int(dome_index[q, j])), ("g", int(dome_index[q, (j + 1) % around])), "diaphragm",
+                PASSIVE, dia)
+
+    # ---- abdominal wall: transversus (horizontal), obliques (two diagonals), rectus (vertical, front)
+    to, rec = mus["transversus_obliques"], mus["rectus"]
+    rectus_half = math.radians(mus["rectus_columns_deg"])
+    in_rectus = [min(th, 2 * math.pi - th) < rectus_half for th in thetas]
+
+    def wall(r: int, j: int) -> int:
+        return int(wall_index[r, j % around])
+
+    for r in range(W + 1):
+        for j in range(around):
+            here = wall(r, j)
+            if 0 < r < W and (gut_free[here] or gut_free[wall(r, j + 1)]):
+                add(("g", here), ("g", wall(r, j + 1)), "transversus_obliques", PASSIVE, to)
+            if r < W:
+                for dj in (1, -1):
+                    other = wall(r + 1, j + dj)
+                    if gut_free[here] or gut_free[other]:
+                        add(("g", here), ("g", other), "transversus_obliques", PASSIVE, to)
+                if in_rectus[j]:
+                    add(("g", here), ("g", wall(r + 1, j)), "rectus", CHANNEL_RECTUS, rec)
+    for j in range(around):   # rectus insertions on the cartilage of ribs 5-7 and the xiphoid
+        if in_rectus[j]:
+            add(("g", wall(W - 1, j)), ("a", int(ring_anchor[STERNAL_RIBS - 1, j])), "rectus", CHANNEL_RECTUS, rec)
+
+    # ---- landmarks -----------------------------------------------------------------------------
+    upper_chest = anchor(sternum_id, st_line(rings[1].point(0.0)[1]) + [0.0, 0.0, 0.015])
+    mid = W // 2
+    front_j = 0  # theta just left of the front midline
+    # The right hemidiaphragm's dome, where ultrasound measures excursion: near the top of our single
+    # dome, on the right (theta = 3/2 pi → x < 0).
+    right_dome = int(dome_index[D - 2, around * 3 // 4])
+    landmark_defs = [("upper_chest", ("a", upper_chest)), ("abdomen_front", ("g", wall(mid, front_j))),
+                     ("diaphragm_dome_right", ("g", right_dome)), ("diaphragm_apex", ("g", dome_apex))]
+
+    # ---- resolve nodes -------------------------------------------------------------------------
+    A = len(B.anchor_body)
+
+    def node(end: tuple) -> int:
+        return end[1] if end[0] == "a" else A + end[1]
+
+    anchor_body = np.array(B.anchor_body, dtype=np.int32)
+    anchor_rest = np.array(B.anchor_rest)
+    anchor_local = anchor_rest - np.array([body_origin[b] for b in anchor_body])
+    E = len(elements)
+    ei = np.array([node(e[0]) for e in elements], dtype=np.int32)
+    ej = np.array([node(e[1]) for e in elements], dtype=np.int32)
+    rest_len = np.array([np.linalg.norm(pos(e[0]) - pos(e[1])) for e in elements])
+    kac = np.array([float(e[4].get("kac", 0.0)) if e[3] != PASSIVE else 0.0 for e in elements])
+    kpe = np.array([float(e[4]["kpe"]) for e in elements])
+    bb = np.array([float(e[4]["b"]) for e in elements])
+    channel = np.array([e[3] for e in elements], dtype=np.int32)
+    tension = np.array([e[5] for e in elements], dtype=bool)
+    group = np.array([GROUP_NAMES.index(e[2]) for e in elements], dtype=np.int32)
+    assert E > 0
+
+    # ---- thorax surface: apex cap, rib rings 1..9, the diaphragm rim, the dome ------------------
+    rows = [[("a", int(a)) for a in ring_anchor[k]] for k in range(n_ribs - 1)]
+    rows.append([("g", int(x)) for x in wall_index[W]])
+    rows += [[("g", int(x)) for x in dome_index[q]] for q in range(D)]
+    flat = [("a", apex_anchor)] + [e for row in rows for e in row] + [("g", dome_apex)]
+    thorax_nodes = np.array([node(e) for e in flat], dtype=np.int32)
+    base = lambda row: 1 + row * around  # noqa: E731
+    tf = []
+    for j in range(around):
+        tf.append((0, base(0) + (j + 1) % around, base(0) + j))
+    for row in range(len(rows) - 1):
+        for j in range(around):
+            jn = (j + 1) % around
+            a0, a1, b0, b1 = base(row) + j, base(row) + jn, base(row + 1) + j, base(row + 1) + jn
+            tf.append((a0, a1, b1))
+            tf.append((a0, b1, b0))
+    last = len(flat) - 1
+    for j in range(around):
+        tf.append((base(len(rows) - 1) + j, base(len(rows) - 1) + (j + 1) % around, last))
+    thorax_rest = np.array([pos(e) for e in flat])
+    thorax_faces = _orient_outward(np.array(tf, dtype=np.int32), thorax_rest)
+
+    # ---- rib lift axes (in the spine frame, which is world-aligned at rest) ---------------------
+    lift_axes = []
+    rib_ids = [left_id(k) for k in range(n_ribs)] + [right_id(k) for k in range(n_ribs)]
+    for b in rib_ids:
+        side = side_sign[b]
+        k = (b - 2) % n_ribs
+        head, tip = rib_point(k, side, 0.0), rib_point(k, side, 1.0)
+        lever = tip - head
+        lever[1] = 0.0
+        axis = np.cross(lever, [0.0, 1.0, 0.0])   # rotation about this axis moves the tip up
+        axis /= np.linalg.norm(axis)
+        if np.cross(axis, tip - head)[1] < 0:
+            axis = -axis
+        lift_axes.append(axis)
+
+    mjcf = build_mjcf(bodies, d, timestep=d["timestep"], gravity=d["gravity"])
+    free_count = int(gut_free.sum())
+    return TorsoModel(
+        mjcf=mjcf, timestep=float(d["timestep"]), gravity=float(d["gravity"]),
+        gut_gravity=float(d["gravity"]) if gut_cfg.get("gravity", False) else 0.0,
+        body_names=("world",) + tuple(b.name for b in bodies),
+        rib_body_ids=np.array(rib_ids, dtype=np.int32), rib_lift_axes=np.array(lift_axes),
+        anchor_body=anchor_body, anchor_local=anchor_local, anchor_rest=anchor_rest,
+        gut_rest=gut_rest, gut_free=gut_free, gut_vertex_mass=float(gut_cfg["wall_mass"]) / free_count,
+        gut_viscosity=float(gut_cfg["damping_rate"]) * float(gut_cfg["wall_mass"]) / free_count,
+        gut_faces=gut_faces, gut_rest_volume=float(gut_volume), kappa=float(gut_cfg["kappa"]),
+        element_i=ei, element_j=ej, element_rest_length=rest_len, element_kac=kac, element_kpe=kpe,
+        element_b=bb, element_channel=channel, element_tension_only=tension, element_group=group,
+        group_names=GROUP_NAMES, thorax_nodes=thorax_nodes, thorax_faces=thorax_faces,
+        landmark_names=tuple(n for n, _ in landmark_defs),
+        landmark_nodes=np.array([node(e) for _, e in landmark_defs], dtype=np.int32),
+        dome_vertices=np.concatenate([dome_index.reshape(-1), [dome_apex]]).astype(np.int32),
+        config=d)
+
+
+def signed_volume_np(points: np.ndarray, faces: np.ndarray) -> float:
+    """Volume [m^3] enclosed by a closed triangle mesh: the sum of signed tetrahedra from the origin.
+
+    points (P, 3) [m]; faces (F, 3) int with outward (counter-clockwise seen from outside) winding.
+    """
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _orient_outward(faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Flip all faces if the consistently wound mesh encloses negative volume."""
+    return faces if signed_volume_np(points, faces) > 0 else faces[:, ::-1].copy()
+
+
+def ribcage_dimensions(model: TorsoModel) -> dict[str, float]:
+    """Overall size of the rest ribcage (ribs + sternum anchors and rib curves) [m]:
+    width (x extent), depth (z extent), height (y extent)."""
+    pts = model.anchor_rest[np.isin(model.anchor_body, np.concatenate([model.rib_body_ids,
+                                                                        [len(model.body_names) - 1]]))]
+    ext = pts.max(axis=0) - pts.min(axis=0)
+    return {"width": float(ext[0]), "height": float(ext[1]), "depth": float(ext[2])}

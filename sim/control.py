@@ -1,0 +1,161 @@
+"""Breath control (paper Sec. 7): per muscle channel an on/off activation a(t) and a contraction ratio r(t).
+
+A breath style is the paper's Table 3 row plus the timing the table leaves implicit (inhale:exhale
+ratio). Channels are fixed: the diaphragm (step function by default), the outer and inner intercostals
+(out-of-phase sines), and the rectus (active during exhale only, forced-exhale style). Every element of
+the model listens to one channel or to none (passive).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import validate as v
+
+CHANNEL_DIAPHRAGM = 0
+CHANNEL_OUTER_INTERCOSTAL = 1
+CHANNEL_INNER_INTERCOSTAL = 2
+CHANNEL_RECTUS = 3
+CHANNEL_COUNT = 4
+CHANNEL_NAMES = ("diaphragm", "outer_intercostals", "inner_intercostals", "rectus")
+PASSIVE = -1  #: channel index of an element that is never activated
+
+R_MIN_OPEN, R_MAX = 0.0, 1.5  #: allowed contraction ratios: r in (0, 1.5]
+WAVEFORMS = ("step", "sine")
+
+
+@dataclass(frozen=True)
+class BreathStyle:
+    """One breathing style. Contraction ratios r are fractions of an element's rest length.
+
+    rate_bpm: breaths per minute; inhale_exhale_ratio: inhale duration / exhale duration.
+    diaphragm_r: contraction ratio while the diaphragm is on; intercostal_r_mean/amplitude: the
+    outer intercostals swing r_mean + amplitude (start of inhale) to r_mean - amplitude (end of
+    inhale), the inner ones the opposite way; rectus_r is None when the rectus stays off.
+    """
+
+    name: str
+    description: str
+    rate_bpm: float
+    inhale_exhale_ratio: float
+    diaphragm_waveform: str
+    diaphragm_r: float
+    intercostal_waveform: str
+    intercostal_r_mean: float
+    intercostal_r_amplitude: float
+    rectus_r: float | None = None
+
+    @property
+    def period_s(self) -> float:
+        """Duration of one breath [s]."""
+        return 60.0 / self.rate_bpm
+
+    @property
+    def inhale_fraction(self) -> float:
+        """Fraction of a breath spent inhaling."""
+        return self.inhale_exhale_ratio / (1.0 + self.inhale_exhale_ratio)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], default_name: str = "custom") -> "BreathStyle":
+        """Validate a parsed style TOML. Raises ConfigError naming the field, the rule and the value."""
+        v.no_unknown_keys(data, "", {"name", "description", "rate_bpm", "inhale_exhale_ratio",
+                                     "diaphragm", "intercostals", "rectus"})
+        name = data.get("name", default_name)
+        if not isinstance(name, str) or not name.strip():
+            raise v.ConfigError("name", "be a non-empty string", name)
+        description = data.get("description", "")
+        if not isinstance(description, str):
+            raise v.ConfigError("description", "be a string", description)
+        rate = v.number(data, "rate_bpm", "", lo=0.0, lo_open=True)
+        if rate > 240:
+            raise v.ConfigError("rate_bpm", "be at most 240 breaths per minute", rate)
+        ie = v.number(data, "inhale_exhale_ratio", "", 2.0 / 3.0, lo=0.05, hi=20.0)
+
+        dia = v.sub_table(data, "diaphragm", "")
+        v.no_unknown_keys(dia, "diaphragm", {"waveform", "r"})
+        dia_wave = v.choice(dia, "waveform", "diaphragm", WAVEFORMS, "step")
+        dia_r = v.number(dia, "r", "diaphragm", lo=R_MIN_OPEN, hi=R_MAX, lo_open=True)
+
+        ic = v.sub_table(data, "intercostals", "")
+        v.no_unknown_keys(ic, "intercostals", {"waveform", "r_mean", "r_amplitude"})
+        ic_wave = v.choice(ic, "waveform", "intercostals", WAVEFORMS, "sine")
+        ic_mean = v.number(ic, "r_mean", "intercostals", lo=R_MIN_OPEN, hi=R_MAX, lo_open=True)
+        ic_amp = v.number(ic, "r_amplitude", "intercostals", 0.0, lo=0.0)
+        if ic_mean - ic_amp <= R_MIN_OPEN or ic_mean + ic_amp > R_MAX:
+            raise v.ConfigError("intercostals.r_amplitude",
+                                f"keep r_mean ± r_amplitude in (0, 1.5] (r_mean = {ic_mean:g})", ic_amp)
+
+        rectus_r = None
+        rec = v.sub_table(data, "rectus", "", required=False)
+        v.no_unknown_keys(rec, "rectus", {"r"})
+        if "r" in rec:
+            rectus_r = v.number(rec, "r", "rectus", lo=R_MIN_OPEN, hi=R_MAX, lo_open=True)
+        return cls(name=name.strip(), description=description, rate_bpm=rate, inhale_exhale_ratio=ie,
+                   diaphragm_waveform=dia_wave, diaphragm_r=dia_r, intercostal_waveform=ic_wave,
+                   intercostal_r_mean=ic_mean, intercostal_r_amplitude=ic_amp, rectus_r=rectus_r)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The style as a TOML-shaped dict (round-trips through from_mapping)."""
+        out: dict[str, Any] = {
+            "name": self.name, "description": self.description, "rate_bpm": self.rate_bpm,
+            "inhale_exhale_ratio": self.inhale_exhale_ratio,
+            "diaphragm": {"waveform": self.diaphragm_waveform, "r": self.diaphragm_r},
+            "intercostals": {"waveform": self.intercostal_waveform, "r_mean": self.intercostal_r_mean,
+                             "r_amplitude": self.intercostal_r_amplitude},
+        }
+        if self.rectus_r is not None:
+            out["rectus"] = {"r": self.rectus_r}
+        return out
+
+    # ----------------------------------------------------------------------------------------
+    def breath_phase(self, t: np.ndarray) -> np.ndarray:
+        """Phase within the breath in [0, 1), 0 = start of inhale. t [s], any shape."""
+        return np.mod(np.asarray(t, dtype=np.float64) / self.period_s, 1.0)
+
+    def inhale_depth(self, t: np.ndarray) -> np.ndarray:
+        """Smooth 0 → 1 → 0 over one breath: 0 at start of inhale, 1 at end of inhale.
+
+        The phase is warped so the inhale half of the cosine fills the inhale duration and the
+        exhale half the exhale duration.
+        """
+        p = self.breath_phase(t)
+        fi = self.inhale_fraction
+        phi = np.where(p < fi, math.pi * p / fi, math.pi + math.pi * (p - fi) / (1.0 - fi))
+        return 0.5 * (1.0 - np.cos(phi))
+
+    def signals(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Activation a and contraction ratio r for every channel at times t [s].
+
+        Returns (a, r), each of shape (len(t), CHANNEL_COUNT); a in {0, 1} or [0, 1], r > 0.
+        """
+        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        n = t.shape[0]
+        a = np.zeros((n, CHANNEL_COUNT))
+        r = np.ones((n, CHANNEL_COUNT))
+        inhaling = self.breath_phase(t) < self.inhale_fraction
+        depth = self.inhale_depth(t)
+
+        if self.diaphragm_waveform == "step":
+            a[:, CHANNEL_DIAPHRAGM] = inhaling
+            r[:, CHANNEL_DIAPHRAGM] = self.diaphragm_r
+        else:
+            a[:, CHANNEL_DIAPHRAGM] = 1.0
+            r[:, CHANNEL_DIAPHRAGM] = 1.0 - (1.0 - self.diaphragm_r) * depth
+
+        mean, amp = self.intercostal_r_mean, self.intercostal_r_amplitude
+        if self.intercostal_waveform == "sine":
+            swing = 1.0 - 2.0 * depth  # +1 at start of inhale, -1 at end of inhale
+        else:
+            swing = np.where(inhaling, -1.0, 1.0)
+        a[:, CHANNEL_OUTER_INTERCOSTAL] = 1.0
+        a[:, CHANNEL_INNER_INTERCOSTAL] = 1.0
+        r[:, CHANNEL_OUTER_INTERCOSTAL] = mean + amp * swing
+        r[:, CHANNEL_INNER_INTERCOSTAL] = mean - amp * swing
+
+        if self.rectus_r is not None:
+            a[:, CHANNEL_RECTUS] = ~inhaling
+            r[:, CHANNEL_RECTUS] = self.rectus_r
+        return a, r

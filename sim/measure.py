@@ -1,0 +1,212 @@
+"""Measurements of a Recording and the physiology targets they are judged against (DESIGN.md).
+
+All cycle-based quantities use whole breaths: the recording starts at the start of an inhale (the
+warm-up lasts whole breaths), so breath c spans [c T, (c + 1) T) with T the style's period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .control import CHANNEL_OUTER_INTERCOSTAL, BreathStyle
+from .model import TorsoModel
+from .recording import Recording
+
+RATE_TOLERANCE = 0.02         #: measured breath rate within ±2 % of the commanded one
+CYCLE_VARIATION_LIMIT = 0.02  #: steady state: tidal volume varies < 2 % cycle to cycle
+GUT_ERROR_BREATHING = 0.02    #: gut volume error while breathing (paper Sec. 6.2)
+GUT_ERROR_IMPACT = 0.005      #: gut volume error through a heavy impact (paper Fig. 4)
+SPEED_TARGET = 20.0           #: real-time factor on one core
+HYSTERESIS = 0.3              #: fraction of the half range a breath must swing past the mean to count
+
+
+def cycles(recording: Recording, style: BreathStyle) -> list[slice]:
+    """Frame slices of every whole breath in the recording."""
+    per = style.period_s * recording.fps
+    n = int(np.floor(recording.frame_count / per + 1e-9))
+    return [slice(int(round(c * per)), int(round((c + 1) * per))) for c in range(n)]
+
+
+def breath_rate_bpm(time_s: np.ndarray, signal: np.ndarray) -> float:
+    """Breaths per minute from the signal's upward crossings of its mean.
+
+    A crossing counts only after the signal has been below mean - h and then reaches mean + h, with
+    h = HYSTERESIS of the half range, so small ripples do not count as breaths; the crossing time is
+    interpolated linearly at the mean. Returns nan when fewer than two breaths are found.
+    """
+    x = np.asarray(signal, dtype=np.float64) - np.mean(signal)
+    h = HYSTERESIS * 0.5 * np.ptp(x)
+    times = []
+    armed = False
+    last_up = None  # index of the latest upward mean crossing since the signal was armed
+    for k in range(1, len(x)):
+        if x[k] < -h:
+            armed = True
+        if armed and x[k - 1] < 0 <= x[k]:
+            last_up = k
+        if armed and last_up is not None and x[k] > h:
+            j = last_up
+            times.append(time_s[j - 1] + (time_s[j] - time_s[j - 1]) * (-x[j - 1]) / (x[j] - x[j - 1]))
+            armed, last_up = False, None
+    if len(times) < 2:
+        return float("nan")
+    return float(60.0 / np.median(np.diff(times)))
+
+
+def principal_ptp(points: np.ndarray) -> float:
+    """Peak-to-peak extent [same unit] of a trajectory (T, 3) along its main direction of motion."""
+    centred = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    return float(np.ptp(centred @ vt[0]))
+
+
+def phase_lag_s(signal: np.ndarray, drive: np.ndarray, fps: float, period_s: float) -> float:
+    """Delay [s] of ``signal`` behind ``drive`` by circular cross-correlation over whole breaths.
+
+    Lags are searched in [0, period) and reported in (-period/2, period/2].
+    """
+    a = signal - signal.mean()
+    b = drive - drive.mean()
+    if not np.any(a) or not np.any(b):
+        return float("nan")
+    spec = np.fft.rfft(a) * np.conj(np.fft.rfft(b))
+    xc = np.fft.irfft(spec, n=len(a))
+    lag = int(np.argmax(xc)) / fps
+    if lag > period_s / 2:
+        lag -= period_s * np.ceil((lag - period_s / 2) / period_s)
+    return float(lag)
+
+
+def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
+                    wall_seconds: float | None = None) -> dict:
+    """Metrics of a recording (see README for each). Volumes in litres, lengths as named."""
+    rec = recording
+    spans = cycles(rec, style)
+    if not spans:
+        raise ValueError(f"recording of {rec.time[-1] + 1 / rec.fps:.2f} s holds no whole breath of "
+                         f"{style.period_s:.2f} s")
+    lung = rec.lung_volume_l
+    vt = np.array([np.ptp(lung[s]) for s in spans])
+    eev = np.array([lung[s].min() for s in spans])
+    steady = slice(spans[0].start, spans[-1].stop)
+    names = list(rec.landmark_names)
+    dome = rec.landmarks[:, names.index("diaphragm_dome_right"), 1]
+    chest = rec.landmarks[:, names.index("upper_chest")]
+    belly = rec.landmarks[:, names.index("abdomen_front"), 2]
+    drive = 1.0 - rec.contraction[:, CHANNEL_OUTER_INTERCOSTAL]
+    ribs = rec.rib_angles_deg
+    lung_s, belly_s = lung[steady], belly[steady]
+    corr = float(np.corrcoef(lung_s, belly_s)[0, 1]) if np.ptp(belly_s) > 0 and np.ptp(lung_s) > 0 else float("nan")
+    gut_rest = float(rec.meta.get("gut_rest_volume_l", model.gut_rest_volume * 1e3))
+    sim_seconds = float(rec.meta.get("warmup_s", 0.0) + rec.meta.get("seconds", rec.frame_count / rec.fps))
+    wall = float(rec.meta.get("wall_seconds_loop", np.nan)) if wall_seconds is None else float(wall_seconds)
+    return {
+        "style": style.name,
+        "commanded_rate_bpm": style.rate_bpm,
+        "sim_seconds": sim_seconds,
+        "recorded_seconds": float(rec.meta.get("seconds", rec.frame_count / rec.fps)),
+        "wall_seconds": wall,
+        "real_time_factor": sim_seconds / wall if wall > 0 else float("nan"),
+        "tidal_volume_l": float(vt.mean()),
+        "tidal_volume_per_cycle_l": vt.tolist(),
+        "tidal_volume_variation": float((vt.max() - vt.min()) / vt.mean()) if vt.mean() > 0 else float("nan"),
+        "end_expiratory_volume_l": float(eev.mean()),
+        "breath_rate_bpm": breath_rate_bpm(rec.time[steady], lung_s),
+        "gut_volume_error_max": float(np.max(np.abs(rec.gut_volume_l / gut_rest - 1.0))),
+        "diaphragm_excursion_cm": float(np.mean([np.ptp(dome[s]) for s in spans]) * 100.0),
+        "upper_chest_motion_mm": float(np.mean([principal_ptp(chest[s]) for s in spans]) * 1000.0),
+        "abdomen_motion_mm": float(np.mean([np.ptp(belly[s]) for s in spans]) * 1000.0),
+        "abdomen_lung_correlation": corr,
+        "rib_rotation_deg": [float(np.mean([np.ptp(ribs[s, k]) for s in spans])) for k in range(ribs.shape[1])],
+        "rib_phase_lag_s": [phase_lag_s(ribs[steady, k], drive[steady], rec.fps, style.period_s)
+                            for k in range(ribs.shape[1])],
+        "element_counts": model.element_counts(),
+        "element_total": int(model.element_count),
+        "steady_state_cycles": len(spans),
+    }
+
+
+# ---- targets ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Target:
+    """One row of DESIGN.md's physiology table, as a check on metrics."""
+
+    quantity: str
+    target: str
+    applies: Callable[[str], bool]
+    value: Callable[[dict, dict | None], str]
+    met: Callable[[dict, dict | None], bool | None]
+
+
+def _styles(*names: str) -> Callable[[str], bool]:
+    return lambda style: style in names
+
+
+def _any(style: str) -> bool:
+    return True
+
+
+def _ribs_ok(m: dict) -> bool:
+    """Casual ribs: a few degrees, extents differing rib to rib, lag growing down the cage."""
+    amp = np.array(m["rib_rotation_deg"][10:])  # the right side, as in the paper's Fig. 9
+    lag = np.array(m["rib_phase_lag_s"][10:])
+    few_degrees = 0.5 <= amp.max() <= 8.0
+    differ = amp.std() / amp.mean() > 0.05
+    lag_grows = np.corrcoef(np.arange(10), lag)[0, 1] > 0.5 and lag[-1] > lag[0]
+    return bool(few_degrees and differ and lag_grows)
+
+
+def _baseline(b: dict | None, key: str) -> float:
+    return float("nan") if b is None else float(b[key])
+
+
+TARGETS: tuple[Target, ...] = (
+    Target("tidal volume, casual", "0.45–0.55 L", _styles("casual"),
+           lambda m, b: f"{m['tidal_volume_l']:.3f} L", lambda m, b: 0.45 <= m["tidal_volume_l"] <= 0.55),
+    Target("tidal volume, slow/deep", "1.0–3.0 L", _styles("slow_deep"),
+           lambda m, b: f"{m['tidal_volume_l']:.3f} L", lambda m, b: 1.0 <= m["tidal_volume_l"] <= 3.0),
+    Target("tidal volume, panting", "0.10–0.35 L and below casual", _styles("panting"),
+           lambda m, b: f"{m['tidal_volume_l']:.3f} L (casual {_baseline(b, 'tidal_volume_l'):.3f} L)",
+           lambda m, b: (0.10 <= m["tidal_volume_l"] <= 0.35
+                         and (b is None or m["tidal_volume_l"] < b["tidal_volume_l"]))),
+    Target("forced exhale, end-expiratory volume", "≥ 0.3 L below casual's", _styles("forced_exhale"),
+           lambda m, b: (f"{m['end_expiratory_volume_l']:.3f} L (casual {_baseline(b, 'end_expiratory_volume_l'):.3f} L)"),
+           lambda m, b: None if b is None else b["end_expiratory_volume_l"] - m["end_expiratory_volume_l"] >= 0.3),
+    Target("breath rate in the volume signal", "commanded ±2 %", _any,
+           lambda m, b: f"{m['breath_rate_bpm']:.2f} b/min (commanded {m['commanded_rate_bpm']:g})",
+           lambda m, b: abs(m["breath_rate_bpm"] / m["commanded_rate_bpm"] - 1.0) <= RATE_TOLERANCE),
+    Target("gut volume error while breathing", "≤ 2 %", _any,
+           lambda m, b: f"{100 * m['gut_volume_error_max']:.2f} %",
+           lambda m, b: m["gut_volume_error_max"] <= GUT_ERROR_BREATHING),
+    Target("diaphragm excursion, casual", "1.0–2.5 cm", _styles("casual"),
+           lambda m, b: f"{m['diaphragm_excursion_cm']:.2f} cm", lambda m, b: 1.0 <= m["diaphragm_excursion_cm"] <= 2.5),
+    Target("upper-chest motion, casual", "2–6 mm peak to peak", _styles("casual"),
+           lambda m, b: f"{m['upper_chest_motion_mm']:.2f} mm", lambda m, b: 2.0 <= m["upper_chest_motion_mm"] <= 6.0),
+    Target("rib rotation, casual", "a few degrees, lag growing down the cage, extents differing", _styles("casual"),
+           lambda m, b: (f"{min(m['rib_rotation_deg'][10:]):.1f}–{max(m['rib_rotation_deg'][10:]):.1f} deg, "
+                         f"lag {m['rib_phase_lag_s'][10]:.2f}→{m['rib_phase_lag_s'][19]:.2f} s"),
+           lambda m, b: _ribs_ok(m)),
+    Target("abdomen outward during inhale", "abdominal wall rises with lung volume", _any,
+           lambda m, b: f"correlation {m['abdomen_lung_correlation']:.2f}",
+           lambda m, b: m["abdomen_lung_correlation"] > 0.5),
+    Target("steady state", "tidal volume varies < 2 % cycle to cycle", _any,
+           lambda m, b: f"{100 * m['tidal_volume_variation']:.2f} % over {m['steady_state_cycles']} breaths",
+           lambda m, b: m["tidal_volume_variation"] < CYCLE_VARIATION_LIMIT),
+    Target("speed", "≥ 20× real time on one core", _any,
+           lambda m, b: f"{m['real_time_factor']:.1f}×", lambda m, b: m["real_time_factor"] >= SPEED_TARGET),
+)
+
+
+def target_rows(metrics: dict, baseline: dict | None = None) -> list[tuple[str, str, str, bool | None]]:
+    """Rows (quantity, measured, target, met) of the targets that apply to metrics['style'].
+
+    ``baseline`` is the casual style's metrics, needed by the panting and forced-exhale rows; without
+    it those rows report met = None (not judged).
+    """
+    rows = []
+    for t in TARGETS:
+        if t.applies(metrics["style"]):
+            rows.append((t.quantity, t.value(metrics, baseline), t.target, t.met(metrics, baseline)))
+    return rows

@@ -1,0 +1,144 @@
+"""Spring-muscle elements (Eq. 1-2) and the rigid-point kinematics they need, as numba kernels.
+
+Element force along the element, positive = pushing the ends apart:
+
+    F = -a kac (l - r l0) - kpe (l - l0) - b l_dot,   clamped to F <= 0 for muscles (tension only).
+
+Cartilage and attachment springs use the same law without the clamp (they push and pull).
+``element_forces_numpy`` is a plain numpy version of the same arithmetic, kept as the reference the
+kernel is tested against and benchmarked against.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MIN_LENGTH = 1e-9  #: m; below this an element has no direction and exerts no force
+
+
+@njit(cache=True, fastmath=False)
+def anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local,
+                      out_pos, out_vel):
+    """World positions and velocities of anchors.
+
+    xpos (B, 3) [m], xmat (B, 9) row-major rotations, cvel (B, 6) MuJoCo com-based velocities
+    [rad/s, m/s] (angular first, linear of the point at subtree_com[root]); anchor_local (A, 3) [m].
+    Writes out_pos (A, 3) [m] and out_vel (A, 3) [m/s] (the first A rows of the node arrays).
+    """
+    for p in range(anchor_body.shape[0]):
+        b = anchor_body[p]
+        lx, ly, lz = anchor_local[p, 0], anchor_local[p, 1], anchor_local[p, 2]
+        px = xpos[b, 0] + xmat[b, 0] * lx + xmat[b, 1] * ly + xmat[b, 2] * lz
+        py = xpos[b, 1] + xmat[b, 3] * lx + xmat[b, 4] * ly + xmat[b, 5] * lz
+        pz = xpos[b, 2] + xmat[b, 6] * lx + xmat[b, 7] * ly + xmat[b, 8] * lz
+        out_pos[p, 0], out_pos[p, 1], out_pos[p, 2] = px, py, pz
+        root = body_rootid[b]
+        rx = px - subtree_com[root, 0]
+        ry = py - subtree_com[root, 1]
+        rz = pz - subtree_com[root, 2]
+        wx, wy, wz = cvel[b, 0], cvel[b, 1], cvel[b, 2]
+        out_vel[p, 0] = cvel[b, 3] + wy * rz - wz * ry
+        out_vel[p, 1] = cvel[b, 4] + wz * rx - wx * rz
+        out_vel[p, 2] = cvel[b, 5] + wx * ry - wy * rx
+
+
+@njit(cache=True, fastmath=False)
+def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
+                   chan_a, chan_r, node_force, gut_offset, damp_jac):
+    """Accumulate element forces on nodes.
+
+    node_pos, node_vel (N, 3) [m, m/s]; chan_a, chan_r (4,) activation and contraction per channel;
+    node_force (N, 3) [N] is added to. For soft nodes (index >= gut_offset) the damping Jacobian
+    b u u^T [N s/m] of every element that is not clamped is added to damp_jac (G, 3, 3), so the
+    integrator can treat damping implicitly per vertex.
+    """
+    for e in range(ei.shape[0]):
+        i, j = ei[e], ej[e]
+        dx = node_pos[j, 0] - node_pos[i, 0]
+        dy = node_pos[j, 1] - node_pos[i, 1]
+        dz = node_pos[j, 2] - node_pos[i, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if length < MIN_LENGTH:
+            continue
+        ux, uy, uz = dx / length, dy / length, dz / length
+        ldot = (ux * (node_vel[j, 0] - node_vel[i, 0]) + uy * (node_vel[j, 1] - node_vel[i, 1])
+                + uz * (node_vel[j, 2] - node_vel[i, 2]))
+        l0 = rest_length[e]
+        c = channel[e]
+        f = -kpe[e] * (length - l0) - damping[e] * ldot
+        if c >= 0:
+            f -= chan_a[c] * kac[e] * (length - chan_r[c] * l0)
+        if tension_only[e] and f > 0.0:
+            continue
+        fx, fy, fz = f * ux, f * uy, f * uz
+        node_force[j, 0] += fx
+        node_force[j, 1] += fy
+        node_force[j, 2] += fz
+        node_force[i, 0] -= fx
+        node_force[i, 1] -= fy
+        node_force[i, 2] -= fz
+        b = damping[e]
+        if b > 0.0 and (i >= gut_offset or j >= gut_offset):
+            bxx, bxy, bxz = b * ux * ux, b * ux * uy, b * ux * uz
+            byy, byz, bzz = b * uy * uy, b * uy * uz, b * uz * uz
+            if i >= gut_offset:
+                _add_jac(damp_jac, i - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
+            if j >= gut_offset:
+                _add_jac(damp_jac, j - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
+
+
+@njit(cache=True, inline="always")
+def _add_jac(damp_jac, g, bxx, bxy, bxz, byy, byz, bzz):
+    damp_jac[g, 0, 0] += bxx
+    damp_jac[g, 0, 1] += bxy
+    damp_jac[g, 0, 2] += bxz
+    damp_jac[g, 1, 1] += byy
+    damp_jac[g, 1, 2] += byz
+    damp_jac[g, 2, 2] += bzz
+
+
+@njit(cache=True, fastmath=False)
+def anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc):
+    """Turn forces on anchors (the first A nodes) into force + torque about each body's centre of mass.
+
+    xipos (B, 3) [m] body com; xfrc (B, 6) [N, N m] is overwritten (force first, then torque), the
+    layout of MuJoCo's ``xfrc_applied``.
+    """
+    xfrc[:, :] = 0.0
+    for p in range(anchor_body.shape[0]):
+        b = anchor_body[p]
+        fx, fy, fz = node_force[p, 0], node_force[p, 1], node_force[p, 2]
+        rx = node_pos[p, 0] - xipos[b, 0]
+        ry = node_pos[p, 1] - xipos[b, 1]
+        rz = node_pos[p, 2] - xipos[b, 2]
+        xfrc[b, 0] += fx
+        xfrc[b, 1] += fy
+        xfrc[b, 2] += fz
+        xfrc[b, 3] += ry * fz - rz * fy
+        xfrc[b, 4] += rz * fx - rx * fz
+        xfrc[b, 5] += rx * fy - ry * fx
+
+
+def element_forces_numpy(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
+                         chan_a, chan_r):
+    """Reference: the same forces as ``element_forces`` with vectorised numpy and ``np.add.at``.
+
+    Returns node forces (N, 3) [N]. No damping Jacobian (the reference is for forces only).
+    """
+    d = node_pos[ej] - node_pos[ei]
+    length = np.linalg.norm(d, axis=1)
+    ok = length >= MIN_LENGTH
+    u = np.zeros_like(d)
+    u[ok] = d[ok] / length[ok, None]
+    ldot = np.einsum("ij,ij->i", u, node_vel[ej] - node_vel[ei])
+    active = channel >= 0
+    ch = np.where(active, channel, 0)
+    f = -kpe * (length - rest_length) - damping * ldot
+    f = f - np.where(active, chan_a[ch] * kac * (length - chan_r[ch] * rest_length), 0.0)
+    f = np.where(tension_only & (f > 0.0), 0.0, f)
+    f = np.where(ok, f, 0.0)
+    fv = f[:, None] * u
+    out = np.zeros_like(node_pos)
+    np.add.at(out, ej, fv)
+    np.add.at(out, ei, -fv)
+    return out

@@ -1,0 +1,274 @@
+"""The coupled step and the run loop (DESIGN.md, "Coupling").
+
+Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``); one numba kernel reads the
+anchor points and velocities, computes every element force and the gut pressure, turns forces on
+anchors into force + torque about each body's centre of mass (``xfrc_applied``) and advances the
+soft vertices; MuJoCo then integrates the skeleton with the same dt (``mj_step2``). Python does a
+handful of calls per step; everything per element or per vertex is in the kernels.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numba import njit
+
+from .control import BreathStyle
+from .model import TorsoModel
+from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
+from .recording import Recording
+from .soft import integrate_vertices, mesh_volume_indexed, pressure_forces
+
+#: An element stretched beyond this fraction of its rest length (or an attachment spring longer
+#: than ATTACHMENT_LIMIT) means the simulation has blown up; no breathing motion comes near it.
+STRAIN_LIMIT = 1.0
+ATTACHMENT_LIMIT = 0.05  # m
+#: Warm-up lasts at least this long [s] (rounded up to whole breaths) so every style starts recording
+#: from a steady cycle: the gut and the cage settle under gravity within about two breaths.
+MIN_WARMUP_S = 12.0
+STRAIN_CHECK_PERIOD_S = 0.25  #: s between full strain checks (non-finite values are checked every frame)
+
+
+class SimulationDiverged(RuntimeError):
+    """Numerical blow-up, with the simulated time [s] and the element group or body that diverged."""
+
+    def __init__(self, time_s: float, group: str, detail: str = ""):
+        self.time_s, self.group, self.detail = time_s, group, detail
+        msg = f"simulation diverged at t = {time_s:.3f} s in {group}"
+        super().__init__(msg + (f" ({detail})" if detail else ""))
+
+
+@njit(cache=True, fastmath=False)
+def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+                 anchor_body, anchor_local, node_pos, node_vel, node_force, damp_jac,
+                 ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
+                 faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit, out):
+    """One coupled force evaluation and soft-body step (see module docstring).
+
+    node_pos/node_vel (A + G, 3): anchors first, then gut vertices (the soft state, advanced in
+    place). out (2,) receives the gut volume [m^3] and pressure [Pa] before the step.
+    """
+    n_anchor = anchor_body.shape[0]
+    anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local,
+                      node_pos, node_vel)
+    node_force[:, :] = 0.0
+    damp_jac[:, :, :] = 0.0
+    element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
+                   chan_a, chan_r, node_force, n_anchor, damp_jac)
+    gut_pos = node_pos[n_anchor:]
+    gut_vel = node_vel[n_anchor:]
+    gut_force = node_force[n_anchor:]
+    volume, pressure = pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
+    anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc)
+    integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, explicit)
+    out[0] = volume
+    out[1] = pressure
+
+
+@dataclass
+class TorsoState:
+    """Mutable simulation state: MuJoCo's data plus the soft vertices (inside the node arrays)."""
+
+    data: mujoco.MjData
+    node_pos: np.ndarray   #: (A + G, 3) [m]
+    node_vel: np.ndarray   #: (A + G, 3) [m/s]
+    time: float = 0.0      #: s since the start of the run (warm-up included)
+
+
+class Simulator:
+    """Steps a TorsoModel. Holds the compiled MuJoCo model and scratch buffers; no scene data of its own."""
+
+    def __init__(self, model: TorsoModel, explicit_euler: bool = False, extra_bodies_mjcf: str | None = None):
+        self.model = model
+        self.mj = mujoco.MjModel.from_xml_string(extra_bodies_mjcf or model.mjcf)
+        self.explicit = explicit_euler
+        n_nodes = model.anchor_count + model.gut_vertex_count
+        self._force = np.zeros((n_nodes, 3))
+        self._damp = np.zeros((model.gut_vertex_count, 3, 3))
+        self._out = np.zeros(2)
+        self._faces = np.ascontiguousarray(model.gut_faces, dtype=np.int64)
+        self._face_normals = np.zeros((len(self._faces), 3))
+        self._thorax_faces = np.ascontiguousarray(model.thorax_faces, dtype=np.int64)
+        self._thorax_nodes = np.ascontiguousarray(model.thorax_nodes, dtype=np.int64)
+        self._free = model.gut_free.astype(np.bool_)
+        self._rootid = self.mj.body_rootid.astype(np.int64)
+        rib_qadr = np.array([self.mj.jnt_qposadr[self.mj.body_jntadr[b]] for b in model.rib_body_ids])
+        self._rib_quat_index = rib_qadr[:, None] + np.arange(4)[None, :]
+        self._spine_ball_qadr = int(self.mj.jnt_qposadr[mujoco.mj_name2id(self.mj, mujoco.mjtObj.mjOBJ_JOINT,
+                                                                           "spine_ball")])
+
+    def initial_state(self) -> TorsoState:
+        data = mujoco.MjData(self.mj)
+        mujoco.mj_forward(self.mj, data)
+        n_anchor = self.model.anchor_count
+        node_pos = np.zeros((n_anchor + self.model.gut_vertex_count, 3))
+        node_pos[:n_anchor] = self.model.anchor_rest
+        node_pos[n_anchor:] = self.model.gut_rest
+        return TorsoState(data=data, node_pos=node_pos, node_vel=np.zeros_like(node_pos))
+
+    def anchor_positions(self, state: TorsoState) -> None:
+        """Refresh the anchor rows of node_pos/node_vel from MuJoCo's current kinematics."""
+        d = state.data
+        anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, self.model.anchor_body,
+                          self.model.anchor_local, state.node_pos, state.node_vel)
+
+    def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray) -> tuple[float, float]:
+        """Advance the state by one timestep; returns the gut volume [m^3] and pressure [Pa] before it."""
+        m, d, tm = self.mj, state.data, self.model
+        mujoco.mj_step1(m, d)
+        coupled_step(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, d.xipos, d.xfrc_applied,
+                     tm.anchor_body, tm.anchor_local, state.node_pos, state.node_vel, self._force, self._damp,
+                     tm.element_i, tm.element_j, tm.element_rest_length, tm.element_kac, tm.element_kpe,
+                     tm.element_b, tm.element_channel, tm.element_tension_only, chan_a, chan_r,
+                     self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free, tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity,
+                     tm.timestep, self.explicit, self._out)
+        mujoco.mj_step2(m, d)
+        state.time += tm.timestep
+        return float(self._out[0]), float(self._out[1])
+
+    # ---- measurements on the current state -----------------------------------------------------
+    def lung_volume(self, state: TorsoState) -> float:
+        """Lung-cavity volume [m^3] from the thorax surface (anchors must be fresh)."""
+        return mesh_volume_indexed(state.node_pos, self._thorax_nodes, self._thorax_faces)
+
+    def rib_angles_deg(self, state: TorsoState) -> np.ndarray:
+        """(20,) signed rotation of each rib relative to the spine about its lift axis [deg].
+
+        The ball joint's quaternion (w, x, y, z) is the rib's rotation in the spine frame; its rotation
+        vector projected on the lift axis is the rib's elevation.
+        """
+        q = state.data.qpos[self._rib_quat_index]            # (20, 4)
+        s = np.linalg.norm(q[:, 1:], axis=1)
+        angle = 2.0 * np.arctan2(s, q[:, 0])
+        proj = np.einsum("ij,ij->i", q[:, 1:], self.model.rib_lift_axes) / np.maximum(s, 1e-15)
+        return np.degrees(angle * proj)
+
+    def check_finite(self, state: TorsoState, strains: bool = True) -> None:
+        """Raise SimulationDiverged naming the group whose elements blew up (or the rigid body).
+
+        Non-finite values are always checked; element strains only when ``strains`` (it costs more).
+        """
+        tm, t = self.model, state.time
+        d = state.data
+        finite_soft = bool(np.isfinite(state.node_pos).all())
+        if finite_soft and not strains and np.isfinite(d.qpos).all():
+            return
+        if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
+            bad = np.flatnonzero(~np.isfinite(d.xpos).all(axis=1))
+            name = tm.body_names[int(bad[0])] if bad.size else "the rigid skeleton"
+            raise SimulationDiverged(t, f"rigid body {name}", "non-finite joint state")
+        p = state.node_pos
+        length = np.linalg.norm(p[tm.element_j] - p[tm.element_i], axis=1)
+        finite = np.isfinite(length)
+        rest = tm.element_rest_length
+        over = np.where(rest > 0, np.abs(length / np.where(rest > 0, rest, 1.0) - 1.0) > STRAIN_LIMIT,
+                        length > ATTACHMENT_LIMIT)
+        bad = ~finite | over
+        if bad.any():
+            e = int(np.flatnonzero(bad)[0])
+            group = tm.group_names[tm.element_group[e]]
+            detail = "non-finite positions" if not finite[e] else f"element {e} at {length[e] / max(rest[e], 1e-9):.2f} x rest length"
+            raise SimulationDiverged(t, f"group {group}", detail)
+
+
+def default_warmup(style: BreathStyle) -> float:
+    """Whole breaths lasting at least MIN_WARMUP_S [s]."""
+    return math.ceil(MIN_WARMUP_S / style.period_s - 1e-9) * style.period_s
+
+
+def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float = 60.0,
+             warmup_s: float | None = None, progress: bool = False,
+             explicit_euler: bool = False) -> Recording:
+    """Warm up, then simulate ``seconds`` [s] of ``style`` and record at ``fps`` frames per second.
+
+    Recording starts at the start of an inhale. Raises SimulationDiverged on numerical blow-up.
+    """
+    if seconds <= 0 or fps <= 0:
+        raise ValueError("seconds and fps must be positive")
+    sim = Simulator(model, explicit_euler=explicit_euler)
+    state = sim.initial_state()
+    dt = model.timestep
+    warmup = default_warmup(style) if warmup_s is None else float(warmup_s)
+    n_warm = int(round(warmup / dt))
+    n_rec = int(round(seconds / dt))
+    n_total = n_warm + n_rec
+    t_steps = np.arange(n_total) * dt
+    chan_a, chan_r = style.signals(t_steps)
+    frame_every = 1.0 / fps
+    frame_steps = np.unique(np.round(n_warm + np.arange(0.0, seconds - 1e-12, frame_every) / dt).astype(np.int64))
+    frame_steps = frame_steps[frame_steps < n_total]
+    n_frames = len(frame_steps)
+
+    n_anchor = model.anchor_count
+    thorax = np.empty((n_frames, len(model.thorax_nodes), 3), dtype=np.float32)
+    gut = np.empty((n_frames, model.gut_vertex_count, 3), dtype=np.float32)
+    lung = np.empty(n_frames)
+    gut_vol = np.empty(n_frames)
+    ribs = np.empty((n_frames, 20))
+    body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
+    body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
+    marks = np.empty((n_frames, len(model.landmark_nodes), 3))
+    check_every = max(1, int(round(1.0 / (fps * dt))))
+    strain_every = max(1, int(round(fps * STRAIN_CHECK_PERIOD_S)))
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5)
+    started = time.perf_counter()
+    frame = 0
+    next_frame = frame_steps[0] if n_frames else -1
+    mj_step1, mj_step2 = mujoco.mj_step1, mujoco.mj_step2
+    m, d = sim.mj, state.data
+    args_tail = (model.anchor_body, model.anchor_local, state.node_pos, state.node_vel, sim._force, sim._damp,
+                 model.element_i, model.element_j, model.element_rest_length, model.element_kac,
+                 model.element_kpe, model.element_b, model.element_channel, model.element_tension_only)
+    soft_args = (sim._faces, sim._face_normals, model.gut_rest_volume, model.kappa, sim._free, model.gut_vertex_mass,
+                 model.gut_viscosity, model.gut_gravity, dt, explicit_euler, sim._out)
+    xpos, xmat, cvel, scom, xipos, xfrc = d.xpos, d.xmat, d.cvel, d.subtree_com, d.xipos, d.xfrc_applied
+    rootid = sim._rootid
+    for n in range(n_total):
+        mj_step1(m, d)
+        if n == next_frame:
+            state.time = n * dt
+            sim.anchor_positions(state)
+            sim.check_finite(state, strains=frame % strain_every == 0)
+            thorax[frame] = state.node_pos[model.thorax_nodes]
+            gut[frame] = state.node_pos[n_anchor:]
+            lung[frame] = sim.lung_volume(state)
+            ribs[frame] = sim.rib_angles_deg(state)
+            body_pos[frame] = d.xpos[1:]
+            body_quat[frame] = d.xquat[1:]
+            marks[frame] = state.node_pos[model.landmark_nodes]
+        coupled_step(xpos, xmat, cvel, scom, rootid, xipos, xfrc, *args_tail, chan_a[n], chan_r[n], *soft_args)
+        if n == next_frame:
+            gut_vol[frame] = sim._out[0]
+            frame += 1
+            next_frame = frame_steps[frame] if frame < n_frames else -1
+        elif n % check_every == 0 and not math.isfinite(sim._out[0]):
+            state.time = n * dt
+            sim.check_finite(state)
+        mj_step2(m, d)
+        if bar is not None and n % 1000 == 999:
+            bar.update(1000)
+    state.time = n_total * dt
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - started
+    sim.anchor_positions(state)
+    sim.check_finite(state)
+
+    frame_t = frame_steps * dt
+    return Recording(
+        fps=float(fps), time=frame_t - warmup, lung_volume_l=lung * 1e3, gut_volume_l=gut_vol * 1e3,
+        thorax_vertices=thorax, thorax_faces=model.thorax_faces.astype(np.int32), gut_vertices=gut,
+        gut_faces=model.gut_faces.astype(np.int32), rib_angles_deg=ribs,
+        body_names=tuple(model.body_names[1:]), body_positions=body_pos, body_quaternions=body_quat,
+        landmark_names=model.landmark_names, landmarks=marks,
+        activation=chan_a[frame_steps], contraction=chan_r[frame_steps],
+        meta={"style": style.to_mapping(), "warmup_s": warmup, "timestep": dt, "seconds": seconds,
+              "steps": n_total, "wall_seconds_loop": wall, "gut_rest_volume_l": model.gut_rest_volume * 1e3,
+              "integrator": "explicit_euler" if explicit_euler else "semi_implicit_euler"})

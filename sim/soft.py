@@ -1,0 +1,124 @@
+"""Soft gut (Sec. 6): closed-surface volume, outward-only pressure (Eq. 4-5), vertex integration.
+
+Volume is the sum of signed tetrahedra between each face and the origin (Fig. 4 uses an interior
+point; for a closed surface the reference point does not change the sum). The same routine measures
+the lung cavity from the thorax surface.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def mesh_volume(points, faces):
+    """Signed volume [m^3] of a closed mesh. points (P, 3) [m]; faces (F, 3) int, outward winding."""
+    total = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = points[a, 0], points[a, 1], points[a, 2]
+        bx, by, bz = points[b, 0], points[b, 1], points[b, 2]
+        cx, cy, cz = points[c, 0], points[c, 1], points[c, 2]
+        total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    return total / 6.0
+
+
+@njit(cache=True, fastmath=False)
+def mesh_volume_indexed(points, index, faces):
+    """Signed volume [m^3] of a closed mesh whose vertex k is points[index[k]]."""
+    total = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = index[faces[f, 0]], index[faces[f, 1]], index[faces[f, 2]]
+        ax, ay, az = points[a, 0], points[a, 1], points[a, 2]
+        bx, by, bz = points[b, 0], points[b, 1], points[b, 2]
+        cx, cy, cz = points[c, 0], points[c, 1], points[c, 2]
+        total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    return total / 6.0
+
+
+@njit(cache=True, fastmath=False)
+def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals):
+    """Add the gut's pressure forces to gut_force (G, 3) [N]; return (volume [m^3], pressure [Pa]).
+
+    P = kappa (V0 / V - 1) (Eq. 4). Each face pushes its three vertices by P A n / 3 (Eq. 5), and only
+    outward: when P <= 0 (the gut is larger than at rest) nothing pulls the wall in.
+    face_normals (K, 3) is scratch for N = (b - a) x (c - a) = 2 A n; the volume comes from the same
+    vectors, since a . (b x c) = a . N for a triangle (a, b, c).
+    """
+    volume6 = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = gut_pos[a, 0], gut_pos[a, 1], gut_pos[a, 2]
+        e1x, e1y, e1z = gut_pos[b, 0] - ax, gut_pos[b, 1] - ay, gut_pos[b, 2] - az
+        e2x, e2y, e2z = gut_pos[c, 0] - ax, gut_pos[c, 1] - ay, gut_pos[c, 2] - az
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        face_normals[f, 0], face_normals[f, 1], face_normals[f, 2] = nx, ny, nz
+        volume6 += ax * nx + ay * ny + az * nz
+    volume = volume6 / 6.0
+    if volume <= 0.0:
+        return volume, np.inf
+    pressure = kappa * (rest_volume / volume - 1.0)
+    if pressure <= 0.0:
+        return volume, pressure
+    scale = pressure / 6.0  # |N| = 2 A, and a third to each vertex
+    for f in range(faces.shape[0]):
+        fx, fy, fz = face_normals[f, 0] * scale, face_normals[f, 1] * scale, face_normals[f, 2] * scale
+        for k in range(3):
+            v = faces[f, k]
+            gut_force[v, 0] += fx
+            gut_force[v, 1] += fy
+            gut_force[v, 2] += fz
+    return volume, pressure
+
+
+@njit(cache=True, fastmath=False)
+def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt, explicit):
+    """Advance free gut vertices one step; fixed ones keep their position and zero velocity.
+
+    Forces: ``force`` (G, 3) [N] from elements and pressure, weight m g along -Y, and the viscous drag
+    of the abdominal contents -c v (c = ``viscosity`` [N s/m] per vertex). Semi-implicit Euler with the
+    drag and the element damping taken implicitly per vertex:
+    v' = v + ((m + dt c) I + dt C)^-1 dt (F - c v - m g y), x' = x + dt v', where C (G, 3, 3) holds
+    the upper triangle of the summed b u u^T of the vertex's elements. The drag's implicit part is
+    exact (it is diagonal); the element part is a per-vertex (Jacobi) approximation, accurate while
+    dt b / m stays below about 1. With ``explicit`` true: the paper's explicit Euler,
+    x' = x + dt v, v' = v + dt F / m.
+    """
+    c = viscosity
+    for g in range(pos.shape[0]):
+        if not free[g]:
+            continue
+        fx = (force[g, 0] - c * vel[g, 0]) * dt
+        fy = (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt
+        fz = (force[g, 2] - c * vel[g, 2]) * dt
+        if explicit:
+            pos[g, 0] += dt * vel[g, 0]
+            pos[g, 1] += dt * vel[g, 1]
+            pos[g, 2] += dt * vel[g, 2]
+            vel[g, 0] += fx / mass
+            vel[g, 1] += fy / mass
+            vel[g, 2] += fz / mass
+            continue
+        md = mass + dt * c
+        a00 = md + dt * damp_jac[g, 0, 0]
+        a01 = dt * damp_jac[g, 0, 1]
+        a02 = dt * damp_jac[g, 0, 2]
+        a11 = md + dt * damp_jac[g, 1, 1]
+        a12 = dt * damp_jac[g, 1, 2]
+        a22 = md + dt * damp_jac[g, 2, 2]
+        # symmetric 3x3 solve by cofactors (A is SPD: m I plus a positive semi-definite term)
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        vel[g, 0] += (c00 * fx + c01 * fy + c02 * fz) / det
+        vel[g, 1] += (c01 * fx + c11 * fy + c12 * fz) / det
+        vel[g, 2] += (c02 * fx + c12 * fy + c22 * fz) / det
+        pos[g, 0] += dt * vel[g, 0]
+        pos[g, 1] += dt * vel[g, 1]
+        pos[g, 2] += dt * vel[g, 2]

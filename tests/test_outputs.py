@@ -1,0 +1,83 @@
+"""OutputDir: files appear together on success, nothing is left behind on failure."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.outputs import OutputDir, to_jsonable
+from sim.validate import ConfigError
+
+
+def _all_entries(folder):
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*"))
+
+
+def test_files_appear_only_when_the_block_succeeds(tmp_path):
+    target = tmp_path / "out" / "casual"
+    with OutputDir(target) as out:
+        out.write_text("a.txt", "one\n")
+        out.write_json("b.json", {"z": 1, "a": np.float64(0.5)})
+        assert not (target / "a.txt").exists()  # still staged
+    assert _all_entries(target) == ["a.txt", "b.json"]  # no staging folder left
+    assert (target / "b.json").read_text() == '{\n  "a": 0.5,\n  "z": 1\n}\n'
+    assert [p.name for p in out.written] == ["a.txt", "b.json"]
+
+
+def test_an_exception_leaves_nothing_and_removes_folders_it_created(tmp_path):
+    target = tmp_path / "new" / "deeper"
+    with pytest.raises(RuntimeError):
+        with OutputDir(target) as out:
+            out.write_text("a.txt", "partial")
+            raise RuntimeError("stage failed")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_exception_keeps_earlier_results_in_an_existing_folder(tmp_path):
+    (tmp_path / "metrics.json").write_text("old\n")
+    with pytest.raises(KeyboardInterrupt):
+        with OutputDir(tmp_path) as out:
+            out.write_text("metrics.json", "new\n")
+            raise KeyboardInterrupt
+    assert _all_entries(tmp_path) == ["metrics.json"]
+    assert (tmp_path / "metrics.json").read_text() == "old\n"
+
+
+def test_success_replaces_files_of_the_same_name(tmp_path):
+    (tmp_path / "metrics.json").write_text("old\n")
+    with OutputDir(tmp_path) as out:
+        out.write_text("metrics.json", "new\n")
+    assert (tmp_path / "metrics.json").read_text() == "new\n"
+
+
+@pytest.mark.parametrize("make_target", [
+    lambda tmp: tmp / "file.txt" / "sub",   # parent is a regular file
+    lambda tmp: tmp / "file.txt",           # the folder itself is a regular file
+])
+def test_a_folder_that_cannot_be_made_is_a_config_error(tmp_path, make_target):
+    (tmp_path / "file.txt").write_text("x")
+    target = make_target(tmp_path)
+    with pytest.raises(ConfigError) as caught:
+        with OutputDir(target):
+            pytest.fail("the block must not run")
+    assert str(caught.value) == f"--out must be a writable folder, got {str(target)!r}"
+    assert _all_entries(tmp_path) == ["file.txt"]
+
+
+def test_names_must_stay_inside_the_folder(tmp_path):
+    with OutputDir(tmp_path) as out:
+        for name in ("../escape.txt", "/abs.txt"):
+            with pytest.raises(ValueError):
+                out.path(name)
+
+
+def test_to_jsonable_makes_plain_numbers_and_nulls():
+    data = {"a": np.float32(1.5), "b": np.arange(3), "c": (np.int64(2), True), "d": math.nan,
+            "e": {"f": np.bool_(False)}, 3: None}
+    assert to_jsonable(data) == {"a": 1.5, "b": [0, 1, 2], "c": [2, True], "d": None,
+                                 "e": {"f": False}, "3": None}
+    json.dumps(to_jsonable(data), allow_nan=False)
+    with pytest.raises(TypeError):
+        to_jsonable({"x": object()})
