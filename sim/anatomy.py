@@ -23,10 +23,10 @@ from .control import (CHANNEL_DIAPHRAGM, CHANNEL_INNER_INTERCOSTAL, CHANNEL_OUTE
 from .model import TorsoModel
 from .rigid import RigidBodySpec, build_mjcf
 
-MUSCLE_GROUPS = ("intercostals", "diaphragm", "rectus", "transversus_obliques")
+MUSCLE_GROUPS = ("intercostals", "diaphragm", "rectus", "transversus_obliques", "scalenes")
 SPRING_GROUPS = ("sternum_cartilage", "gut_ribs")
 GROUP_NAMES = ("outer_intercostals", "inner_intercostals", "diaphragm", "rectus",
-               "transversus_obliques", "sternum_cartilage", "gut_ribs")
+               "transversus_obliques", "scalenes", "sternum_cartilage", "gut_ribs")
 STERNAL_RIBS = 7  #: ribs 1..7 reach the sternum through their cartilage; 8..10 join the rib above
 #: m; the sternum is a plate about 4 cm wide: its inertia about its long axis must reflect that, or the
 #: cartilage springs at its edges make a twist mode too fast for a 1 ms step.
@@ -111,8 +111,13 @@ class AnatomyConfig:
         v.number(gut, "kappa", "gut", lo=0.0, lo_open=True)
         muscles = v.sub_table(data, "muscles", "")
         v.no_unknown_keys(muscles, "muscles", {"rectus_columns_deg", "intercostals_per_gap",
+                                               "diaphragm_muscular_fraction", "tendon_stiffness_ratio",
+                                               "dome_hoop_stiffness_ratio",
                                                *MUSCLE_GROUPS, *SPRING_GROUPS})
         v.number(muscles, "rectus_columns_deg", "muscles", lo=5.0, hi=90.0)
+        v.number(muscles, "diaphragm_muscular_fraction", "muscles", lo=0.1, hi=1.0)
+        v.number(muscles, "tendon_stiffness_ratio", "muscles", lo=0.0)
+        v.number(muscles, "dome_hoop_stiffness_ratio", "muscles", lo=0.0)
         v.integer(muscles, "intercostals_per_gap", "muscles", lo=2, hi=60)
         for group in MUSCLE_GROUPS + SPRING_GROUPS:
             gains = v.sub_table(muscles, group, "muscles")
@@ -336,6 +341,17 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
                 lo = anchor(id_of(k + 1), rib_point(k + 1, side, snap(max(s - shift, 0.0))))
                 add(("a", up), ("a", lo), "inner_intercostals", CHANNEL_INNER_INTERCOSTAL, ic)
 
+    # ---- scalenes: from the cervical spine down to ribs 1 and 2. Active in every quiet inspiration
+    # (Gandevia et al. 1996), they lift the top of the cage, which the intercostals below can only pull
+    # down. They share the outer intercostals' inspiratory drive.
+    neck_y = rings[0].head_y + 0.06
+    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
+        for k_rib, s_list in ((0, (0.25, 0.40, 0.55, 0.70)), (1, (0.30, 0.45))):
+            for q, s_att in enumerate(s_list):
+                origin = anchor(spine_id, np.array([side * (0.015 + 0.006 * q), neck_y - 0.01 * k_rib, 0.01]))
+                insert = anchor(id_of(k_rib), rib_point(k_rib, side, s_att))
+                add(("a", origin), ("a", insert), "scalenes", CHANNEL_OUTER_INTERCOSTAL, mus["scalenes"])
+
     # ---- costal cartilage (Table 2 sternum springs): a small truss per rib end -----------------
     cart = mus["sternum_cartilage"]
     st_line = lambda y: st_top + (st_bottom - st_top) * (st_top[1] - y) / (st_top[1] - st_bottom[1])  # noqa: E731
@@ -366,14 +382,25 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
 
     # ---- diaphragm: radial fibres rim → central tendon, circumferential passive links ----------
     dia = mus["diaphragm"]
+    # The muscular part runs from the costal margin up the zone of apposition; the top of the dome is
+    # the central tendon: passive and stiff, so the dome descends like a piston when the muscle shortens.
+    tendon = {"kpe": float(dia["kpe"]) * float(mus["tendon_stiffness_ratio"]), "b": dia["b"]}
+    n_muscular = int(round(D * float(mus["diaphragm_muscular_fraction"])))
     for j in range(around):
         chain = [int(wall_index[W, j])] + [int(dome_index[q, j]) for q in range(D)] + [dome_apex]
-        for p, q in zip(chain[:-1], chain[1:]):
-            add(("g", p), ("g", q), "diaphragm", CHANNEL_DIAPHRAGM, dia)
+        for seg, (p, q) in enumerate(zip(chain[:-1], chain[1:])):
+            if seg < n_muscular:
+                add(("g", p), ("g", q), "diaphragm", CHANNEL_DIAPHRAGM, dia)
+            else:
+                add(("g", p), ("g", q), "diaphragm", PASSIVE, tendon)
+    # Hoops around the dome push as well as pull: in a person the lungs and the rib cage hold the
+    # dome's sides out (the zone of apposition lies against the ribs); the model has no contact, and
+    # with pull-only hoops a shortening diaphragm would narrow the dome instead of lowering it.
+    hoop = {"kpe": float(dia["kpe"]) * float(mus["dome_hoop_stiffness_ratio"]), "b": dia["b"]}
     for q in range(D):
         for j in range(around):
             add(("g", int(dome_index[q, j])), ("g", int(dome_index[q, (j + 1) % around])), "diaphragm",
-                PASSIVE, dia)
+                PASSIVE, hoop, False)
 
     # ---- abdominal wall: transversus (horizontal), obliques (two diagonals), rectus (vertical, front)
     to, rec = mus["transversus_obliques"], mus["rectus"]
@@ -406,6 +433,7 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
     # The right hemidiaphragm's dome, where ultrasound measures excursion: near the top of our single
     # dome, on the right (theta = 3/2 pi → x < 0).
     right_dome = int(dome_index[D - 2, around * 3 // 4])
+    abdomen_ring = wall_index[mid].astype(np.int32)  # the umbilicus level, where belts measure (RIP)
     landmark_defs = [("upper_chest", ("a", upper_chest)), ("abdomen_front", ("g", wall(mid, front_j))),
                      ("diaphragm_dome_right", ("g", right_dome)), ("diaphragm_apex", ("g", dome_apex))]
 
@@ -484,6 +512,7 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
         landmark_names=tuple(n for n, _ in landmark_defs),
         landmark_nodes=np.array([node(e) for _, e in landmark_defs], dtype=np.int32),
         dome_vertices=np.concatenate([dome_index.reshape(-1), [dome_apex]]).astype(np.int32),
+        abdomen_ring=abdomen_ring,
         config=d)
 
 

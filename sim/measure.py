@@ -39,17 +39,16 @@ def breath_rate_bpm(time_s: np.ndarray, signal: np.ndarray) -> float:
     x = np.asarray(signal, dtype=np.float64) - np.mean(signal)
     h = HYSTERESIS * 0.5 * np.ptp(x)
     times = []
-    armed = False
-    last_up = None  # index of the latest upward mean crossing since the signal was armed
+    armed = bool(x[0] < -h)  # the signal has been below -h since the last counted breath
+    crossing = None      # time of the latest upward mean crossing while armed
     for k in range(1, len(x)):
         if x[k] < -h:
-            armed = True
-        if armed and x[k - 1] < 0 <= x[k]:
-            last_up = k
-        if armed and last_up is not None and x[k] > h:
-            j = last_up
-            times.append(time_s[j - 1] + (time_s[j] - time_s[j - 1]) * (-x[j - 1]) / (x[j] - x[j - 1]))
-            armed, last_up = False, None
+            armed, crossing = True, None
+        elif armed and x[k - 1] < 0.0 <= x[k]:
+            crossing = time_s[k - 1] + (time_s[k] - time_s[k - 1]) * (-x[k - 1]) / (x[k] - x[k - 1])
+        if armed and crossing is not None and x[k] > h:
+            times.append(crossing)
+            armed, crossing = False, None
     if len(times) < 2:
         return float("nan")
     return float(60.0 / np.median(np.diff(times)))
@@ -92,12 +91,17 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
     eev = np.array([lung[s].min() for s in spans])
     steady = slice(spans[0].start, spans[-1].stop)
     names = list(rec.landmark_names)
-    dome = rec.landmarks[:, names.index("diaphragm_dome_right"), 1]
+    # The dome's summit (our single dome's top, the central tendon) stands for the hemidiaphragm domes
+    # that ultrasound follows.
+    dome = rec.landmarks[:, names.index("diaphragm_apex"), 1]
+    ring = rec.gut_vertices[:, model.abdomen_ring][:, :, [0, 2]].astype(np.float64)
+    belly_area = 0.5 * np.abs(np.sum(ring[:, :, 0] * np.roll(ring[:, :, 1], -1, axis=1)
+                                     - np.roll(ring[:, :, 0], -1, axis=1) * ring[:, :, 1], axis=1))
     chest = rec.landmarks[:, names.index("upper_chest")]
     belly = rec.landmarks[:, names.index("abdomen_front"), 2]
     drive = 1.0 - rec.contraction[:, CHANNEL_OUTER_INTERCOSTAL]
     ribs = rec.rib_angles_deg
-    lung_s, belly_s = lung[steady], belly[steady]
+    lung_s, belly_s = lung[steady], belly_area[steady]
     corr = float(np.corrcoef(lung_s, belly_s)[0, 1]) if np.ptp(belly_s) > 0 and np.ptp(lung_s) > 0 else float("nan")
     gut_rest = float(rec.meta.get("gut_rest_volume_l", model.gut_rest_volume * 1e3))
     sim_seconds = float(rec.meta.get("warmup_s", 0.0) + rec.meta.get("seconds", rec.frame_count / rec.fps))
@@ -118,6 +122,7 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
         "diaphragm_excursion_cm": float(np.mean([np.ptp(dome[s]) for s in spans]) * 100.0),
         "upper_chest_motion_mm": float(np.mean([principal_ptp(chest[s]) for s in spans]) * 1000.0),
         "abdomen_motion_mm": float(np.mean([np.ptp(belly[s]) for s in spans]) * 1000.0),
+        "abdomen_area_change_cm2": float(np.mean([np.ptp(belly_area[s]) for s in spans]) * 1e4),
         "abdomen_lung_correlation": corr,
         "rib_rotation_deg": [float(np.mean([np.ptp(ribs[s, k]) for s in spans])) for k in range(ribs.shape[1])],
         "rib_phase_lag_s": [phase_lag_s(ribs[steady, k], drive[steady], rec.fps, style.period_s)
@@ -189,7 +194,8 @@ TARGETS: tuple[Target, ...] = (
                          f"lag {m['rib_phase_lag_s'][10]:.2f}→{m['rib_phase_lag_s'][19]:.2f} s"),
            lambda m, b: _ribs_ok(m)),
     Target("abdomen outward during inhale", "abdominal wall rises with lung volume", _any,
-           lambda m, b: f"correlation {m['abdomen_lung_correlation']:.2f}",
+           lambda m, b: (f"umbilical cross-section ±{m['abdomen_area_change_cm2'] / 2:.1f} cm², "
+                         f"correlation {m['abdomen_lung_correlation']:.2f}"),
            lambda m, b: m["abdomen_lung_correlation"] > 0.5),
     Target("steady state", "tidal volume varies < 2 % cycle to cycle", _any,
            lambda m, b: f"{100 * m['tidal_volume_variation']:.2f} % over {m['steady_state_cycles']} breaths",

@@ -52,6 +52,7 @@ class TorsoModel:
     landmark_names: tuple[str, ...]
     landmark_nodes: np.ndarray      #: (L,) int32 nodes
     dome_vertices: np.ndarray       #: (D,) int32 gut vertices of the diaphragm dome (rim excluded)
+    abdomen_ring: np.ndarray        #: (R,) int32 gut vertices of the wall ring at the umbilicus, in order
     config: dict                    #: the anatomy config the model was built from (JSON-able)
 
     @property
