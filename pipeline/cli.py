@@ -168,7 +168,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     with OutputDir(out_folder) as out:
         model = _build_model(args.anatomy, anatomy_sets)
         # Imported after all input is validated: bad input never waits for (or depends on) them.
-        from sim.measure import compute_metrics, target_rows
+        from sim.measure import (BASELINE_FPS, BASELINE_SECONDS_BREATHS, BASELINE_STYLE, compute_metrics,
+                                 needs_baseline, target_rows)
         from sim.simulate import simulate
 
         from .plots import plot_ribs, plot_volume
@@ -176,8 +177,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         recording = _unless_diverged(simulate, model, style, seconds, fps=fps, warmup_s=warmup,
                                      progress=not args.quiet)
-        wall_seconds = time.perf_counter() - started
-        metrics = compute_metrics(recording, model, style, wall_seconds)
+        # wall_seconds and the real-time factor time the stepping loop alone (what the model costs);
+        # the whole command, model building and kernel loading included, is total_wall_seconds.
+        metrics = compute_metrics(recording, model, style)
+        metrics["total_wall_seconds"] = time.perf_counter() - started
+        baseline = None
+        if needs_baseline(style.name):
+            # panting and forced exhale are judged against calm breathing of the same torso
+            casual = config.load_style(BASELINE_STYLE)
+            base_rec = _unless_diverged(simulate, model, casual, BASELINE_SECONDS_BREATHS * casual.period_s,
+                                        fps=BASELINE_FPS)
+            baseline = compute_metrics(base_rec, model, casual)
+            metrics["baseline"] = {key: baseline[key] for key in ("style", "tidal_volume_l",
+                                                                   "end_expiratory_volume_l")}
+        metrics["targets"] = [{"quantity": q, "measured": m, "target": t, "met": ok}
+                              for q, m, t, ok in target_rows(metrics, baseline)]
 
         recording.save_npz(out.path(RECORDING_FILE))
         out.write_json(METRICS_FILE, metrics)
@@ -185,7 +199,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         plot_ribs(recording, out.path(RIBS_PLOT_FILE))
     if not args.quiet:
         print(_run_summary(style.name, metrics))
-        print(format_target_table(target_rows(metrics)))
+        print(format_target_table([(r["quantity"], r["measured"], r["target"], r["met"])
+                                   for r in metrics["targets"]]))
         print(f"wrote {_written_list(out_folder, out.written)}")
     return EXIT_OK
 
@@ -200,9 +215,13 @@ def _run_impact(args: argparse.Namespace, seconds: float, anatomy_sets: list[str
         result = _unless_diverged(run_impact, model, seconds=seconds)
         out.write_json("impact.json", result)
     if not args.quiet:
-        error = result.get("gut_volume_error_max")
-        shown = "n/a" if error is None else f"{100.0 * float(error):.2f} %"
-        print(f"impact: largest gut volume error through the impact {shown}")
+        from sim.measure import GUT_ERROR_IMPACT
+
+        error = float(result["gut_volume_error_max"])
+        print(f"impact: {result['ball_mass_kg']:g} kg ball at {result['impact_speed_m_s']:.2f} m/s, peak contact "
+              f"force {result['peak_contact_force_n']:.0f} N")
+        print(format_target_table([("gut volume error through the impact", f"{100.0 * error:.2f} %",
+                                    f"≤ {100 * GUT_ERROR_IMPACT:g} %", error <= GUT_ERROR_IMPACT)]))
         print(f"wrote {_written_list(out_folder, out.written)}")
     return EXIT_OK
 

@@ -19,6 +19,9 @@ CYCLE_VARIATION_LIMIT = 0.02  #: steady state: tidal volume varies < 2 % cycle t
 GUT_ERROR_BREATHING = 0.02    #: gut volume error while breathing (paper Sec. 6.2)
 GUT_ERROR_IMPACT = 0.005      #: gut volume error through a heavy impact (paper Fig. 4)
 SPEED_TARGET = 20.0           #: real-time factor on one core
+BASELINE_STYLE = "casual"     #: panting and forced exhale are judged against this style
+BASELINE_SECONDS_BREATHS = 3  #: whole breaths of the baseline run
+BASELINE_FPS = 30.0
 HYSTERESIS = 0.3              #: fraction of the half range a breath must swing past the mean to count
 
 
@@ -203,6 +206,11 @@ TARGETS: tuple[Target, ...] = (
     Target("speed", "≥ 20× real time on one core", _any,
            lambda m, b: f"{m['real_time_factor']:.1f}×", lambda m, b: m["real_time_factor"] >= SPEED_TARGET),
 )
+
+
+def needs_baseline(style_name: str) -> bool:
+    """True when a target of this style compares against the casual baseline."""
+    return style_name in ("panting", "forced_exhale")
 
 
 def target_rows(metrics: dict, baseline: dict | None = None) -> list[tuple[str, str, str, bool | None]]:

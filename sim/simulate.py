@@ -44,12 +44,15 @@ class SimulationDiverged(RuntimeError):
 @njit(cache=True, fastmath=False)
 def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                  anchor_body, anchor_local, node_pos, node_vel, node_force, damp_jac,
-                 ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                 faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit, out):
+                 ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, step,
+                 faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+                 external_force, out):
     """One coupled force evaluation and soft-body step (see module docstring).
 
     node_pos/node_vel (A + G, 3): anchors first, then gut vertices (the soft state, advanced in
-    place). out (2,) receives the gut volume [m^3] and pressure [Pa] before the step.
+    place). chan_a, chan_r (S, 4): the control signals of every step; ``step`` picks this one.
+    external_force (G, 3) [N] is added to the gut's points (a scenario's contact forces, else zero).
+    out (2,) receives the gut volume [m^3] and pressure [Pa] before the step.
     """
     n_anchor = anchor_body.shape[0]
     anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local,
@@ -57,10 +60,11 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     node_force[:, :] = 0.0
     damp_jac[:, :, :] = 0.0
     element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
-                   chan_a, chan_r, node_force, n_anchor, damp_jac)
+                   chan_a[step], chan_r[step], node_force, n_anchor, damp_jac)
     gut_pos = node_pos[n_anchor:]
     gut_vel = node_vel[n_anchor:]
     gut_force = node_force[n_anchor:]
+    gut_force += external_force
     volume, pressure = pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
     anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc)
     integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, explicit)
@@ -79,13 +83,18 @@ class TorsoState:
 
 
 class Simulator:
-    """Steps a TorsoModel. Holds the compiled MuJoCo model and scratch buffers; no scene data of its own."""
+    """Steps a TorsoModel. Holds the compiled MuJoCo model and scratch buffers; no scene data of its own.
 
-    def __init__(self, model: TorsoModel, explicit_euler: bool = False, extra_bodies_mjcf: str | None = None):
+    ``mjcf`` replaces the model's MJCF (a scenario may add bodies after the torso's, which keeps
+    the torso's body ids). ``external_force`` (G, 3) [N] is added to the gut's points every step.
+    """
+
+    def __init__(self, model: TorsoModel, explicit_euler: bool = False, mjcf: str | None = None):
         self.model = model
-        self.mj = mujoco.MjModel.from_xml_string(extra_bodies_mjcf or model.mjcf)
+        self.mj = mujoco.MjModel.from_xml_string(mjcf or model.mjcf)
         self.explicit = explicit_euler
         n_nodes = model.anchor_count + model.gut_vertex_count
+        self.external_force = np.zeros((model.gut_vertex_count, 3))
         self._force = np.zeros((n_nodes, 3))
         self._damp = np.zeros((model.gut_vertex_count, 3, 3))
         self._out = np.zeros(2)
@@ -97,8 +106,6 @@ class Simulator:
         self._rootid = self.mj.body_rootid.astype(np.int64)
         rib_qadr = np.array([self.mj.jnt_qposadr[self.mj.body_jntadr[b]] for b in model.rib_body_ids])
         self._rib_quat_index = rib_qadr[:, None] + np.arange(4)[None, :]
-        self._spine_ball_qadr = int(self.mj.jnt_qposadr[mujoco.mj_name2id(self.mj, mujoco.mjtObj.mjOBJ_JOINT,
-                                                                           "spine_ball")])
 
     def initial_state(self) -> TorsoState:
         data = mujoco.MjData(self.mj)
@@ -115,18 +122,26 @@ class Simulator:
         anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, self.model.anchor_body,
                           self.model.anchor_local, state.node_pos, state.node_vel)
 
-    def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray) -> tuple[float, float]:
-        """Advance the state by one timestep; returns the gut volume [m^3] and pressure [Pa] before it."""
-        m, d, tm = self.mj, state.data, self.model
-        mujoco.mj_step1(m, d)
+    def forces_and_soft_step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> None:
+        """The middle of a step (after ``mj_step1``): all forces, ``xfrc_applied``, the soft step.
+
+        chan_a, chan_r (S, 4): control signals per step; n: this step's row.
+        """
+        d, tm = state.data, self.model
         coupled_step(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, d.xipos, d.xfrc_applied,
                      tm.anchor_body, tm.anchor_local, state.node_pos, state.node_vel, self._force, self._damp,
                      tm.element_i, tm.element_j, tm.element_rest_length, tm.element_kac, tm.element_kpe,
-                     tm.element_b, tm.element_channel, tm.element_tension_only, chan_a, chan_r,
-                     self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free, tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity,
-                     tm.timestep, self.explicit, self._out)
-        mujoco.mj_step2(m, d)
-        state.time += tm.timestep
+                     tm.element_b, tm.element_channel, tm.element_tension_only, chan_a, chan_r, n,
+                     self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free,
+                     tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
+                     self.external_force, self._out)
+
+    def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
+        """Advance the state by one timestep; returns the gut volume [m^3] and pressure [Pa] before it."""
+        mujoco.mj_step1(self.mj, state.data)
+        self.forces_and_soft_step(state, chan_a, chan_r, n)
+        mujoco.mj_step2(self.mj, state.data)
+        state.time += self.model.timestep
         return float(self._out[0]), float(self._out[1])
 
     # ---- measurements on the current state -----------------------------------------------------
@@ -149,10 +164,17 @@ class Simulator:
     def check_finite(self, state: TorsoState, strains: bool = True) -> None:
         """Raise SimulationDiverged naming the group whose elements blew up (or the rigid body).
 
-        Non-finite values are always checked; element strains only when ``strains`` (it costs more).
+        Non-finite values and MuJoCo's own instability warning are always checked; element strains
+        only when ``strains`` (it costs more).
         """
         tm, t = self.model, state.time
         d = state.data
+        bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        if bad_qacc.number > 0:
+            dof = int(bad_qacc.lastinfo)
+            body = int(self.mj.dof_bodyid[dof]) if 0 <= dof < self.mj.nv else 0
+            raise SimulationDiverged(t, f"rigid body {self.mj.body(body).name}",
+                                     "MuJoCo reported an unstable acceleration")
         finite_soft = bool(np.isfinite(state.node_pos).all())
         if finite_soft and not strains and np.isfinite(d.qpos).all():
             return
@@ -170,7 +192,8 @@ class Simulator:
         if bad.any():
             e = int(np.flatnonzero(bad)[0])
             group = tm.group_names[tm.element_group[e]]
-            detail = "non-finite positions" if not finite[e] else f"element {e} at {length[e] / max(rest[e], 1e-9):.2f} x rest length"
+            detail = ("non-finite positions" if not finite[e]
+                      else f"element {e} at {length[e] / max(rest[e], 1e-9):.2f} x rest length")
             raise SimulationDiverged(t, f"group {group}", detail)
 
 
@@ -211,8 +234,13 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
     body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
     marks = np.empty((n_frames, len(model.landmark_nodes), 3))
-    check_every = max(1, int(round(1.0 / (fps * dt))))
+    check_every = max(1, int(round(1.0 / (fps * dt))))  # cheap non-finite check between frames
     strain_every = max(1, int(round(fps * STRAIN_CHECK_PERIOD_S)))
+
+    # Compile (or load from numba's cache) every kernel on a throwaway state, so the timed loop below
+    # measures simulation, not compilation.
+    sim.step(sim.initial_state(), chan_a, chan_r, 0)
+    sim.lung_volume(state)
 
     bar = None
     if progress:
@@ -220,18 +248,11 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5)
     started = time.perf_counter()
     frame = 0
-    next_frame = frame_steps[0] if n_frames else -1
-    mj_step1, mj_step2 = mujoco.mj_step1, mujoco.mj_step2
+    next_frame = int(frame_steps[0]) if n_frames else -1
+    step1, step2, forces = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step
     m, d = sim.mj, state.data
-    args_tail = (model.anchor_body, model.anchor_local, state.node_pos, state.node_vel, sim._force, sim._damp,
-                 model.element_i, model.element_j, model.element_rest_length, model.element_kac,
-                 model.element_kpe, model.element_b, model.element_channel, model.element_tension_only)
-    soft_args = (sim._faces, sim._face_normals, model.gut_rest_volume, model.kappa, sim._free, model.gut_vertex_mass,
-                 model.gut_viscosity, model.gut_gravity, dt, explicit_euler, sim._out)
-    xpos, xmat, cvel, scom, xipos, xfrc = d.xpos, d.xmat, d.cvel, d.subtree_com, d.xipos, d.xfrc_applied
-    rootid = sim._rootid
     for n in range(n_total):
-        mj_step1(m, d)
+        step1(m, d)
         if n == next_frame:
             state.time = n * dt
             sim.anchor_positions(state)
@@ -243,15 +264,16 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
             body_pos[frame] = d.xpos[1:]
             body_quat[frame] = d.xquat[1:]
             marks[frame] = state.node_pos[model.landmark_nodes]
-        coupled_step(xpos, xmat, cvel, scom, rootid, xipos, xfrc, *args_tail, chan_a[n], chan_r[n], *soft_args)
-        if n == next_frame:
+            forces(state, chan_a, chan_r, n)
             gut_vol[frame] = sim._out[0]
             frame += 1
-            next_frame = frame_steps[frame] if frame < n_frames else -1
-        elif n % check_every == 0 and not math.isfinite(sim._out[0]):
-            state.time = n * dt
-            sim.check_finite(state)
-        mj_step2(m, d)
+            next_frame = int(frame_steps[frame]) if frame < n_frames else -1
+        else:
+            forces(state, chan_a, chan_r, n)
+            if n % check_every == 0 and not math.isfinite(sim._out[0]):
+                state.time = n * dt
+                sim.check_finite(state)
+        step2(m, d)
         if bar is not None and n % 1000 == 999:
             bar.update(1000)
     state.time = n_total * dt
