@@ -112,10 +112,13 @@ class AnatomyConfig:
         muscles = v.sub_table(data, "muscles", "")
         v.no_unknown_keys(muscles, "muscles", {"rectus_columns_deg", "intercostals_per_gap",
                                                "diaphragm_muscular_fraction", "tendon_stiffness_ratio",
-                                               "dome_hoop_stiffness_ratio",
+                                               "dome_hoop_stiffness_ratio", "activation_rise_s",
+                                               "activation_fall_s",
                                                *MUSCLE_GROUPS, *SPRING_GROUPS})
         v.number(muscles, "rectus_columns_deg", "muscles", lo=5.0, hi=90.0)
         v.number(muscles, "diaphragm_muscular_fraction", "muscles", lo=0.1, hi=1.0)
+        v.number(muscles, "activation_rise_s", "muscles", lo=0.0, hi=5.0)
+        v.number(muscles, "activation_fall_s", "muscles", lo=0.0, hi=5.0)
         v.number(muscles, "tendon_stiffness_ratio", "muscles", lo=0.0)
         v.number(muscles, "dome_hoop_stiffness_ratio", "muscles", lo=0.0)
         v.integer(muscles, "intercostals_per_gap", "muscles", lo=2, hi=60)
@@ -506,6 +509,7 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
         gut_rest=gut_rest, gut_free=gut_free, gut_vertex_mass=float(gut_cfg["wall_mass"]) / free_count,
         gut_viscosity=float(gut_cfg["damping_rate"]) * float(gut_cfg["wall_mass"]) / free_count,
         gut_faces=gut_faces, gut_rest_volume=float(gut_volume), kappa=float(gut_cfg["kappa"]),
+        activation_rise_s=float(mus["activation_rise_s"]), activation_fall_s=float(mus["activation_fall_s"]),
         element_i=ei, element_j=ej, element_rest_length=rest_len, element_kac=kac, element_kpe=kpe,
         element_b=bb, element_channel=channel, element_tension_only=tension, element_group=group,
         group_names=GROUP_NAMES, thorax_nodes=thorax_nodes, thorax_faces=thorax_faces,

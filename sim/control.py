@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
+from numba import njit
 
 from . import validate as v
 
@@ -126,6 +127,23 @@ class BreathStyle:
         phi = np.where(p < fi, math.pi * p / fi, math.pi + math.pi * (p - fi) / (1.0 - fi))
         return 0.5 * (1.0 - np.cos(phi))
 
+    def signals_with_activation_dynamics(self, t: np.ndarray, rise_s: float, fall_s: float
+                                         ) -> tuple[np.ndarray, np.ndarray]:
+        """``signals`` with each channel's on/off command filtered by first-order activation dynamics.
+
+        The style's a(t) is the neural command (a step for the diaphragm, Sec. 7); the muscle's
+        activation follows it as da/dt = (u - a) / tau, with tau = rise_s while rising and fall_s while
+        falling (Zajac 1989's excitation-contraction coupling, here slowed to include the gradual
+        recruitment of motor units through an inspiration). t must be evenly spaced from the start of
+        the run; activation starts at 0. rise_s, fall_s [s] >= 0 (0 = no filtering).
+        """
+        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        u, r = self.signals(t)
+        if t.shape[0] < 2 or (rise_s <= 0 and fall_s <= 0):
+            return u, r
+        dt = float(t[1] - t[0])
+        return first_order_activation(u, dt, rise_s, fall_s), r
+
     def signals(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Activation a and contraction ratio r for every channel at times t [s].
 
@@ -159,3 +177,25 @@ class BreathStyle:
             a[:, CHANNEL_RECTUS] = ~inhaling
             r[:, CHANNEL_RECTUS] = self.rectus_r
         return a, r
+
+
+def first_order_activation(command: np.ndarray, dt: float, rise_s: float, fall_s: float) -> np.ndarray:
+    """Filter commands (S, C) in [0, 1] through da/dt = (u - a) / tau, exactly for piecewise-constant u.
+
+    tau = rise_s when u > a, fall_s otherwise [s]; a starts at 0. Returns activations (S, C).
+    """
+    k_rise = 1.0 - math.exp(-dt / rise_s) if rise_s > 0 else 1.0
+    k_fall = 1.0 - math.exp(-dt / fall_s) if fall_s > 0 else 1.0
+    return _filter(np.ascontiguousarray(command, dtype=np.float64), k_rise, k_fall)
+
+
+@njit(cache=True)
+def _filter(command, k_rise, k_fall):
+    out = np.empty_like(command)
+    for c in range(command.shape[1]):
+        a = 0.0
+        for n in range(command.shape[0]):
+            u = command[n, c]
+            a += (u - a) * (k_rise if u > a else k_fall)
+            out[n, c] = a
+    return out

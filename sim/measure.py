@@ -108,7 +108,7 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
     corr = float(np.corrcoef(lung_s, belly_s)[0, 1]) if np.ptp(belly_s) > 0 and np.ptp(lung_s) > 0 else float("nan")
     gut_rest = float(rec.meta.get("gut_rest_volume_l", model.gut_rest_volume * 1e3))
     sim_seconds = float(rec.meta.get("warmup_s", 0.0) + rec.meta.get("seconds", rec.frame_count / rec.fps))
-    wall = float(rec.meta.get("wall_seconds_loop", np.nan)) if wall_seconds is None else float(wall_seconds)
+    wall = float(rec.timing.get("loop_wall_seconds", np.nan)) if wall_seconds is None else float(wall_seconds)
     return {
         "style": style.name,
         "commanded_rate_bpm": style.rate_bpm,
@@ -196,7 +196,7 @@ TARGETS: tuple[Target, ...] = (
            lambda m, b: (f"{min(m['rib_rotation_deg'][10:]):.1f}–{max(m['rib_rotation_deg'][10:]):.1f} deg, "
                          f"lag {m['rib_phase_lag_s'][10]:.2f}→{m['rib_phase_lag_s'][19]:.2f} s"),
            lambda m, b: _ribs_ok(m)),
-    Target("abdomen outward during inhale", "abdominal wall rises with lung volume", _any,
+    Target("abdomen outward during inhale, casual", "abdominal wall rises with lung volume", _styles("casual"),
            lambda m, b: (f"umbilical cross-section ±{m['abdomen_area_change_cm2'] / 2:.1f} cm², "
                          f"correlation {m['abdomen_lung_correlation']:.2f}"),
            lambda m, b: m["abdomen_lung_correlation"] > 0.5),

@@ -37,6 +37,8 @@ class TorsoModel:
     gut_faces: np.ndarray           #: (K, 3) int32, outward winding
     gut_rest_volume: float          #: m^3
     kappa: float                    #: Pa, bulk modulus of Eq. 4
+    activation_rise_s: float        #: s, time constant of muscle activation rising to a command
+    activation_fall_s: float        #: s, time constant of activation falling when the command stops
     element_i: np.ndarray           #: (E,) int32 node
     element_j: np.ndarray           #: (E,) int32 node
     element_rest_length: np.ndarray  #: (E,) [m]

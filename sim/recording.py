@@ -5,7 +5,9 @@ them. The thorax and gut meshes are stored whole per frame so anyone can recompu
 """
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -44,16 +46,24 @@ class Recording:
     activation: np.ndarray
     contraction: np.ndarray
     meta: dict = field(default_factory=dict)
+    #: wall-clock timings of the run that made it [s]; not saved, so equal runs save equal bytes
+    timing: dict = field(default_factory=dict, compare=False)
 
     @property
     def frame_count(self) -> int:
         return int(self.time.shape[0])
 
     def save_npz(self, path: str | Path) -> None:
-        """Write the recording (compressed, no pickled objects). Strings are stored as unicode arrays."""
+        """Write the recording as a compressed .npz (no pickled objects), byte-identical for equal data.
+
+        ``np.savez_compressed`` stamps each member with the current time; this writes the same
+        format (readable by ``np.load``) with a fixed timestamp. Strings are unicode arrays.
+        """
         arrays = {}
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "timing":
+                continue
             if f.name == "meta":
                 arrays["meta_json"] = np.array(json.dumps(value, sort_keys=True))
             elif f.name in ("body_names", "landmark_names"):
@@ -63,8 +73,7 @@ class Recording:
             else:
                 arrays[f.name] = np.ascontiguousarray(value)
         arrays["format"] = np.array(RECORDING_FORMAT)
-        with open(path, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+        write_npz(path, arrays)
 
     @classmethod
     def load_npz(cls, path: str | Path) -> "Recording":
@@ -75,6 +84,8 @@ class Recording:
                 raise ValueError(f"recording format must be {RECORDING_FORMAT!r}, got {fmt!r}")
             kwargs = {}
             for f in fields(cls):
+                if f.name == "timing":
+                    continue
                 if f.name == "meta":
                     kwargs["meta"] = json.loads(str(data["meta_json"]))
                 elif f.name in ("body_names", "landmark_names"):
@@ -86,3 +97,15 @@ class Recording:
                         raise ValueError(f"recording array {f.name!r} must be present, got none")
                     kwargs[f.name] = data[f.name]
         return cls(**kwargs)
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write arrays as a deflate-compressed .npz whose bytes depend only on the arrays."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name in sorted(arrays):
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.asanyarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, buffer.getvalue(), compresslevel=6)

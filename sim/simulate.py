@@ -219,7 +219,8 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     n_rec = int(round(seconds / dt))
     n_total = n_warm + n_rec
     t_steps = np.arange(n_total) * dt
-    chan_a, chan_r = style.signals(t_steps)
+    chan_a, chan_r = style.signals_with_activation_dynamics(t_steps, model.activation_rise_s,
+                                                            model.activation_fall_s)
     frame_every = 1.0 / fps
     frame_steps = np.unique(np.round(n_warm + np.arange(0.0, seconds - 1e-12, frame_every) / dt).astype(np.int64))
     frame_steps = frame_steps[frame_steps < n_total]
@@ -292,5 +293,6 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         landmark_names=model.landmark_names, landmarks=marks,
         activation=chan_a[frame_steps], contraction=chan_r[frame_steps],
         meta={"style": style.to_mapping(), "warmup_s": warmup, "timestep": dt, "seconds": seconds,
-              "steps": n_total, "wall_seconds_loop": wall, "gut_rest_volume_l": model.gut_rest_volume * 1e3,
-              "integrator": "explicit_euler" if explicit_euler else "semi_implicit_euler"})
+              "steps": n_total, "gut_rest_volume_l": model.gut_rest_volume * 1e3,
+              "integrator": "explicit_euler" if explicit_euler else "semi_implicit_euler"},
+        timing={"loop_wall_seconds": wall})
