@@ -1,0 +1,254 @@
+"""Speed benchmark of the coupled simulation (``make bench``), on one CPU core.
+
+Everything runs on the default anatomy (``configs/anatomy/adult.toml``) with the ``casual`` breath
+style. The process is pinned to the first CPU it may use and numba/OpenMP/BLAS get one thread, so the
+numbers describe one core. Every line on stdout is ``name: value`` (the optional first line, starting
+with ``#``, says what ran); ``_us`` values are microseconds, ``_s`` seconds.
+
+What is measured
+----------------
+real_time_factor
+    Simulated seconds (warm-up + 30 s recorded) divided by the wall time of ``simulate()``'s step loop
+    (``Recording.timing["loop_wall_seconds"]``) for ``simulate(model, casual, seconds=30, fps=60)``.
+    This is the speed a user sees, frame recording and divergence checks included. A short run first
+    loads (or compiles) numba's kernels so compilation is not timed. ``real_time_factor_target`` is
+    the project's goal (the speed target in ``sim.measure``); higher is faster.
+step_us_total
+    Wall time of one full coupled step (``mj_step1`` + ``Simulator.forces_and_soft_step`` +
+    ``mj_step2``), averaged over 5000 steps that start from the state reached after 1000 steps of
+    the casual style, without recording frames.
+step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressure, step_us_integration
+    The parts of that step, each timed alone: the MuJoCo calls on the same model and state; then each
+    numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
+    state (integration = ``integrate_vertices`` + ``anchor_forces_to_bodies``).
+step_us_python_overhead
+    ``step_us_total`` minus the sum of the parts: what the step pays beyond its kernels (Python calls,
+    zeroing the scratch buffers). Each part timed from Python includes its own call dispatch, which
+    the fused ``coupled_step`` pays only once, so this can be small or negative; it is printed as
+    measured.
+muscle_kernel_us_numba, muscle_kernel_us_numpy, muscle_kernel_speedup_vs_numpy
+    The element-force kernel (``element_forces``, numba) against the plain numpy reference
+    (``element_forces_numpy``) on the same inputs, per call; speedup = numpy / numba. The numba
+    kernel also accumulates the damping Jacobian, which the reference does not. The script checks
+    that both give the same node forces (to 1e-9, relative to the largest force) before reporting.
+elements, anchors, gut_vertices, timestep_s
+    The size of the model and its fixed step, to compare runs of different anatomies.
+
+Every micro-timing is the best (minimum) of 5 repetitions, measured with ``time.perf_counter``.
+Values are printed with 4 significant digits.
+"""
+import os
+
+# One core: set before numpy or numba are imported, so their thread pools start with one thread.
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import gc  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+# Benchmark this checkout's code even when another copy of the project is installed.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pipeline.config import load_anatomy, load_style  # noqa: E402
+from sim.anatomy import build_torso  # noqa: E402
+from sim.measure import SPEED_TARGET  # noqa: E402
+from sim.muscles import (anchor_forces_to_bodies, anchor_kinematics, element_forces,  # noqa: E402
+                         element_forces_numpy)
+from sim.simulate import Simulator, simulate  # noqa: E402
+from sim.soft import integrate_vertices, pressure_forces  # noqa: E402
+
+STYLE = "casual"
+RTF_SECONDS = 30.0       #: recorded seconds of the real-time-factor run
+RTF_FPS = 60.0
+WARM_STEPS = 1000        #: steps run before the step timings start
+STEPS = 5000             #: steps per repetition of the full-step timing
+KERNEL_CALLS = 3000      #: calls per repetition of a kernel timing
+NUMPY_CALLS = 300        #: calls per repetition of the numpy reference (much slower per call)
+REPEATS = 5
+AGREEMENT_RTOL = 1e-9
+
+
+def pin_to_one_core() -> int | None:
+    """Pin this process to the first CPU it may run on; returns that CPU (None if not supported)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cpu = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
+def best_of(run, reset=None, repeats: int = REPEATS) -> float:
+    """Minimum wall time [s] of ``run()`` over ``repeats`` runs; ``reset()`` (untimed) before each."""
+    best = float("inf")
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            if reset is not None:
+                reset()
+            started = time.perf_counter()
+            run()
+            best = min(best, time.perf_counter() - started)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    return best
+
+
+def per_call_us(fn, args: tuple, calls: int, reset=None) -> float:
+    """Best-of-5 time of one ``fn(*args)`` call [us], from loops of ``calls`` calls."""
+    def run():
+        for _ in range(calls):
+            fn(*args)
+    fn(*args)  # compile (or load from numba's cache) before timing
+    return best_of(run, reset) / calls * 1e6
+
+
+def real_time_factor(model, style) -> float:
+    """Simulated seconds per wall second of simulate()'s step loop for the 30 s casual run."""
+    simulate(model, style, seconds=1.0, fps=RTF_FPS, warmup_s=0.25)  # warm numba's cache
+    rec = simulate(model, style, seconds=RTF_SECONDS, fps=RTF_FPS)
+    simulated = float(rec.meta["warmup_s"]) + float(rec.meta["seconds"])
+    return simulated / float(rec.timing["loop_wall_seconds"])
+
+
+def step_timings(model, style) -> dict[str, float]:
+    """Full coupled step and its parts [us], from a state after WARM_STEPS steps of ``style``."""
+    sim = Simulator(model)
+    state = sim.initial_state()
+    m, d = sim.mj, state.data
+    dt = model.timestep
+    t = np.arange(WARM_STEPS + STEPS) * dt
+    chan_a, chan_r = style.signals_with_activation_dynamics(t, model.activation_rise_s, model.activation_fall_s)
+    for n in range(WARM_STEPS):
+        sim.step(state, chan_a, chan_r, n)
+    sim.check_finite(state)
+
+    # Snapshot of the running state, restored before every repetition so each one steps the same way.
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    mj_state = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, mj_state, spec)
+    node_pos0, node_vel0 = state.node_pos.copy(), state.node_vel.copy()
+
+    def restore():
+        mujoco.mj_setState(m, d, mj_state, spec)
+        state.node_pos[:] = node_pos0
+        state.node_vel[:] = node_vel0
+
+    step1, step2, forces = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step
+    steps = range(WARM_STEPS, WARM_STEPS + STEPS)
+
+    def full_steps():
+        for n in steps:
+            step1(m, d)
+            forces(state, chan_a, chan_r, n)
+            step2(m, d)
+
+    def mujoco_steps():
+        for _ in steps:
+            step1(m, d)
+            step2(m, d)
+
+    out = {"total": best_of(full_steps, restore) / STEPS * 1e6}
+    sim.check_finite(state)
+    out["mujoco"] = best_of(mujoco_steps, restore) / STEPS * 1e6
+
+    # Realistic kernel inputs: the running state just after mj_step1, and each kernel's inputs as
+    # the coupled step produces them (copies, so the timings never disturb one another).
+    restore()
+    step1(m, d)
+    n = WARM_STEPS
+    a_count = model.anchor_count
+    xpos, xmat, cvel = d.xpos.copy(), d.xmat.copy(), d.cvel.copy()
+    subtree_com, xipos, xfrc = d.subtree_com.copy(), d.xipos.copy(), d.xfrc_applied.copy()
+    rootid = sim._rootid
+    node_pos, node_vel = state.node_pos.copy(), state.node_vel.copy()
+    anchor_args = (xpos, xmat, cvel, subtree_com, rootid, model.anchor_body, model.anchor_local,
+                   node_pos, node_vel)
+    anchor_kinematics(*anchor_args)
+    node_force = np.zeros_like(node_pos)
+    damp_jac = np.zeros((model.gut_vertex_count, 3, 3))
+    muscle_inputs = (node_pos, node_vel, model.element_i, model.element_j, model.element_rest_length,
+                     model.element_kac, model.element_kpe, model.element_b, model.element_channel,
+                     model.element_tension_only, chan_a[n], chan_r[n])
+    element_forces(*muscle_inputs, node_force, a_count, damp_jac)
+    reference = element_forces_numpy(*muscle_inputs)
+    scale = float(np.max(np.abs(reference)))
+    np.testing.assert_allclose(node_force, reference, rtol=AGREEMENT_RTOL, atol=AGREEMENT_RTOL * scale,
+                               err_msg="element_forces (numba) and element_forces_numpy disagree")
+
+    gut_pos, gut_vel = node_pos[a_count:], node_vel[a_count:]
+    gut_force = node_force[a_count:].copy()
+    gut_force += sim.external_force
+    pressure_args = (gut_pos, sim._faces, model.gut_rest_volume, model.kappa, gut_force, sim._face_normals)
+    pressure_forces(*pressure_args)
+    node_force[a_count:] = gut_force
+
+    out["anchor_kinematics"] = per_call_us(anchor_kinematics, anchor_args, KERNEL_CALLS)
+    out["muscle_forces"] = per_call_us(element_forces, muscle_inputs + (node_force.copy(), a_count,
+                                                                         damp_jac.copy()), KERNEL_CALLS)
+    out["muscle_numpy"] = per_call_us(element_forces_numpy, muscle_inputs, NUMPY_CALLS)
+    out["pressure"] = per_call_us(pressure_forces, pressure_args[:4] + (gut_force.copy(), sim._face_normals),
+                                  KERNEL_CALLS)
+
+    # Integration advances the vertices in place: work on copies, reset before every repetition.
+    int_pos, int_vel = gut_pos.copy(), gut_vel.copy()
+    free, mass, viscosity, gravity = sim._free, model.gut_vertex_mass, model.gut_viscosity, model.gut_gravity
+    anchor_body = model.anchor_body
+
+    def reset_vertices():
+        int_pos[:] = gut_pos
+        int_vel[:] = gut_vel
+
+    def integration():
+        for _ in range(KERNEL_CALLS):
+            integrate_vertices(int_pos, int_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, False)
+            anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc)
+
+    reset_vertices()
+    integration()
+    out["integration"] = best_of(integration, reset_vertices) / KERNEL_CALLS * 1e6
+    return out
+
+
+def fmt(value: float) -> str:
+    return f"{value:.4g}"
+
+
+def main() -> None:
+    cpu = pin_to_one_core()
+    model = build_torso(load_anatomy())
+    style = load_style(STYLE)
+
+    rtf = real_time_factor(model, style)
+    us = step_timings(model, style)
+    parts = ("mujoco", "anchor_kinematics", "muscle_forces", "pressure", "integration")
+    overhead = us["total"] - sum(us[p] for p in parts)
+
+    core = "unpinned" if cpu is None else f"pinned to cpu {cpu}"
+    print(f"# tidal bench: {STYLE} style, default anatomy, one core ({core})")
+    lines = [
+        ("real_time_factor", fmt(rtf)),
+        ("real_time_factor_target", fmt(SPEED_TARGET)),
+        ("step_us_total", fmt(us["total"])),
+        *((f"step_us_{p}", fmt(us[p])) for p in parts),
+        ("step_us_python_overhead", fmt(overhead)),
+        ("muscle_kernel_us_numba", fmt(us["muscle_forces"])),
+        ("muscle_kernel_us_numpy", fmt(us["muscle_numpy"])),
+        ("muscle_kernel_speedup_vs_numpy", fmt(us["muscle_numpy"] / us["muscle_forces"])),
+        ("elements", str(model.element_count)),
+        ("anchors", str(model.anchor_count)),
+        ("gut_vertices", str(model.gut_vertex_count)),
+        ("timestep_s", fmt(model.timestep)),
+    ]
+    for name, value in lines:
+        print(f"{name}: {value}")
+
+
+if __name__ == "__main__":
+    main()
