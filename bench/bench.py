@@ -168,8 +168,9 @@ def step_timings(model, style) -> dict[str, float]:
     subtree_com, xipos, xfrc = d.subtree_com.copy(), d.xipos.copy(), d.xfrc_applied.copy()
     rootid = sim._rootid
     node_pos, node_vel = state.node_pos.copy(), state.node_vel.copy()
+    active = model.active_anchor_count  # the anchors a step moves (the rest only measure)
     anchor_args = (xpos, xmat, cvel, subtree_com, rootid, model.anchor_body, model.anchor_local,
-                   node_pos, node_vel)
+                   node_pos, node_vel, active)
     anchor_kinematics(*anchor_args)
     node_force = np.zeros_like(node_pos)
     damp_jac = np.zeros((model.gut_vertex_count, 3, 3))
@@ -208,7 +209,7 @@ def step_timings(model, style) -> dict[str, float]:
     def integration():
         for _ in range(KERNEL_CALLS):
             integrate_vertices(int_pos, int_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, False)
-            anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc)
+            anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, active)
 
     reset_vertices()
     integration()

@@ -23,6 +23,7 @@ from .control import (CHANNEL_DIAPHRAGM, CHANNEL_INNER_INTERCOSTAL, CHANNEL_OUTE
 from .model import TorsoModel
 from .rigid import RigidBodySpec, build_mjcf
 
+INTEGRATORS = ("semi_implicit_euler", "explicit_euler")  #: soft-body integrators; the first is the default
 MUSCLE_GROUPS = ("intercostals", "diaphragm", "rectus", "transversus_obliques", "scalenes")
 SPRING_GROUPS = ("sternum_cartilage", "gut_ribs")
 GROUP_NAMES = ("outer_intercostals", "inner_intercostals", "diaphragm", "rectus",
@@ -46,7 +47,9 @@ class AnatomyConfig:
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> "AnatomyConfig":
         """Check every field the builder reads. Raises ConfigError naming field, rule and value."""
-        v.no_unknown_keys(data, "", {"gravity", "timestep", "spine", "ribs", "sternum", "gut", "muscles"})
+        v.no_unknown_keys(data, "", {"gravity", "timestep", "integrator", "spine", "ribs", "sternum", "gut",
+                                     "muscles"})
+        v.choice(data, "integrator", "", INTEGRATORS, INTEGRATORS[0])
         v.number(data, "gravity", "", lo=0.0)
         v.number(data, "timestep", "", lo=1e-5, hi=5e-3)
         spine = v.sub_table(data, "spine", "")
@@ -443,11 +446,18 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
     # ---- resolve nodes -------------------------------------------------------------------------
     A = len(B.anchor_body)
 
-    def node(end: tuple) -> int:
-        return end[1] if end[0] == "a" else A + end[1]
+    # Anchors that elements pull on come first: only they are moved every step; the rest (thorax
+    # surface, landmarks) are placed when a frame is recorded.
+    used = sorted({e[k][1] for e in elements for k in (0, 1) if e[k][0] == "a"})
+    order = used + [a for a in range(A) if a not in set(used)]
+    new_index = np.empty(A, dtype=np.int64)
+    new_index[order] = np.arange(A)
 
-    anchor_body = np.array(B.anchor_body, dtype=np.int32)
-    anchor_rest = np.array(B.anchor_rest)
+    def node(end: tuple) -> int:
+        return int(new_index[end[1]]) if end[0] == "a" else A + end[1]
+
+    anchor_body = np.array(B.anchor_body, dtype=np.int32)[order]
+    anchor_rest = np.array(B.anchor_rest)[order]
     anchor_local = anchor_rest - np.array([body_origin[b] for b in anchor_body])
     E = len(elements)
     ei = np.array([node(e[0]) for e in elements], dtype=np.int32)
@@ -502,10 +512,12 @@ def build_torso(cfg: AnatomyConfig) -> TorsoModel:
     free_count = int(gut_free.sum())
     return TorsoModel(
         mjcf=mjcf, timestep=float(d["timestep"]), gravity=float(d["gravity"]),
+        explicit_euler=d.get("integrator", INTEGRATORS[0]) == "explicit_euler",
         gut_gravity=float(d["gravity"]) if gut_cfg.get("gravity", False) else 0.0,
         body_names=("world",) + tuple(b.name for b in bodies),
         rib_body_ids=np.array(rib_ids, dtype=np.int32), rib_lift_axes=np.array(lift_axes),
         anchor_body=anchor_body, anchor_local=anchor_local, anchor_rest=anchor_rest,
+        active_anchor_count=len(used),
         gut_rest=gut_rest, gut_free=gut_free, gut_vertex_mass=float(gut_cfg["wall_mass"]) / free_count,
         gut_viscosity=float(gut_cfg["damping_rate"]) * float(gut_cfg["wall_mass"]) / free_count,
         gut_faces=gut_faces, gut_rest_volume=float(gut_volume), kappa=float(gut_cfg["kappa"]),

@@ -16,16 +16,16 @@ from numba import njit
 MIN_LENGTH = 1e-9  #: m; below this an element has no direction and exerts no force
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local,
-                      out_pos, out_vel):
-    """World positions and velocities of anchors.
+                      out_pos, out_vel, count):
+    """World positions and velocities of the first ``count`` anchors.
 
     xpos (B, 3) [m], xmat (B, 9) row-major rotations, cvel (B, 6) MuJoCo com-based velocities
     [rad/s, m/s] (angular first, linear of the point at subtree_com[root]); anchor_local (A, 3) [m].
     Writes out_pos (A, 3) [m] and out_vel (A, 3) [m/s] (the first A rows of the node arrays).
     """
-    for p in range(anchor_body.shape[0]):
+    for p in range(count):
         b = anchor_body[p]
         lx, ly, lz = anchor_local[p, 0], anchor_local[p, 1], anchor_local[p, 2]
         px = xpos[b, 0] + xmat[b, 0] * lx + xmat[b, 1] * ly + xmat[b, 2] * lz
@@ -42,7 +42,7 @@ def anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, a
         out_vel[p, 2] = cvel[b, 5] + wx * ry - wy * rx
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
                    chan_a, chan_r, node_force, gut_offset, damp_jac):
     """Accumulate element forces on nodes.
@@ -87,7 +87,7 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
                 _add_jac(damp_jac, j - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _add_jac(damp_jac, g, bxx, bxy, bxz, byy, byz, bzz):
     damp_jac[g, 0, 0] += bxx
     damp_jac[g, 0, 1] += bxy
@@ -97,15 +97,15 @@ def _add_jac(damp_jac, g, bxx, bxy, bxz, byy, byz, bzz):
     damp_jac[g, 2, 2] += bzz
 
 
-@njit(cache=True, fastmath=False)
-def anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc):
-    """Turn forces on anchors (the first A nodes) into force + torque about each body's centre of mass.
+@njit(cache=True, fastmath=False, error_model="numpy")
+def anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, count):
+    """Turn forces on the first ``count`` anchors into force + torque about each body's centre of mass.
 
     xipos (B, 3) [m] body com; xfrc (B, 6) [N, N m] is overwritten (force first, then torque), the
     layout of MuJoCo's ``xfrc_applied``.
     """
     xfrc[:, :] = 0.0
-    for p in range(anchor_body.shape[0]):
+    for p in range(count):
         b = anchor_body[p]
         fx, fy, fz = node_force[p, 0], node_force[p, 1], node_force[p, 2]
         rx = node_pos[p, 0] - xipos[b, 0]

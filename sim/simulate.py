@@ -32,6 +32,17 @@ MIN_WARMUP_S = 12.0
 STRAIN_CHECK_PERIOD_S = 0.25  #: s between full strain checks (non-finite values are checked every frame)
 
 
+def _keep_mujoco_warning(message: str) -> None:
+    """MuJoCo's warning hook. By default MuJoCo prints warnings to the terminal and appends them to
+    MUJOCO_LOG.TXT in the working folder; tidal detects instability itself (``check_finite``) and
+    reports it in one line, so the text is only kept for that report."""
+    LAST_MUJOCO_WARNING[:] = [" ".join(message.split())]
+
+
+LAST_MUJOCO_WARNING: list[str] = []
+mujoco.set_mju_user_warning(_keep_mujoco_warning)
+
+
 class SimulationDiverged(RuntimeError):
     """Numerical blow-up, with the simulated time [s] and the element group or body that diverged."""
 
@@ -41,9 +52,9 @@ class SimulationDiverged(RuntimeError):
         super().__init__(msg + (f" ({detail})" if detail else ""))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
-                 anchor_body, anchor_local, node_pos, node_vel, node_force, damp_jac,
+                 anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                  ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, step,
                  faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
                  external_force, out):
@@ -56,7 +67,7 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     """
     n_anchor = anchor_body.shape[0]
     anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local,
-                      node_pos, node_vel)
+                      node_pos, node_vel, active_anchors)
     node_force[:, :] = 0.0
     damp_jac[:, :, :] = 0.0
     element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
@@ -66,7 +77,7 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     gut_force = node_force[n_anchor:]
     gut_force += external_force
     volume, pressure = pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
-    anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc)
+    anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, active_anchors)
     integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, explicit)
     out[0] = volume
     out[1] = pressure
@@ -89,10 +100,10 @@ class Simulator:
     the torso's body ids). ``external_force`` (G, 3) [N] is added to the gut's points every step.
     """
 
-    def __init__(self, model: TorsoModel, explicit_euler: bool = False, mjcf: str | None = None):
+    def __init__(self, model: TorsoModel, explicit_euler: bool | None = None, mjcf: str | None = None):
         self.model = model
         self.mj = mujoco.MjModel.from_xml_string(mjcf or model.mjcf)
-        self.explicit = explicit_euler
+        self.explicit = model.explicit_euler if explicit_euler is None else explicit_euler
         n_nodes = model.anchor_count + model.gut_vertex_count
         self.external_force = np.zeros((model.gut_vertex_count, 3))
         self._force = np.zeros((n_nodes, 3))
@@ -104,6 +115,7 @@ class Simulator:
         self._thorax_nodes = np.ascontiguousarray(model.thorax_nodes, dtype=np.int64)
         self._free = model.gut_free.astype(np.bool_)
         self._rootid = self.mj.body_rootid.astype(np.int64)
+        self._args_state: TorsoState | None = None
         rib_qadr = np.array([self.mj.jnt_qposadr[self.mj.body_jntadr[b]] for b in model.rib_body_ids])
         self._rib_quat_index = rib_qadr[:, None] + np.arange(4)[None, :]
 
@@ -120,21 +132,30 @@ class Simulator:
         """Refresh the anchor rows of node_pos/node_vel from MuJoCo's current kinematics."""
         d = state.data
         anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, self.model.anchor_body,
-                          self.model.anchor_local, state.node_pos, state.node_vel)
+                          self.model.anchor_local, state.node_pos, state.node_vel, self.model.anchor_count)
 
     def forces_and_soft_step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> None:
         """The middle of a step (after ``mj_step1``): all forces, ``xfrc_applied``, the soft step.
 
         chan_a, chan_r (S, 4): control signals per step; n: this step's row.
         """
+        if self._args_state is not state:
+            self._bind(state)
+        coupled_step(*self._args_head, chan_a, chan_r, n, *self._args_tail)
+
+    def _bind(self, state: TorsoState) -> None:
+        """Collect the kernel's array arguments for ``state`` once: MjData hands out a new view object
+        on every attribute access, and a step cannot afford three dozen of them."""
         d, tm = state.data, self.model
-        coupled_step(d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, d.xipos, d.xfrc_applied,
-                     tm.anchor_body, tm.anchor_local, state.node_pos, state.node_vel, self._force, self._damp,
-                     tm.element_i, tm.element_j, tm.element_rest_length, tm.element_kac, tm.element_kpe,
-                     tm.element_b, tm.element_channel, tm.element_tension_only, chan_a, chan_r, n,
-                     self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free,
-                     tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
-                     self.external_force, self._out)
+        self._args_head = (d.xpos, d.xmat, d.cvel, d.subtree_com, self._rootid, d.xipos, d.xfrc_applied,
+                           tm.anchor_body, tm.anchor_local, tm.active_anchor_count, state.node_pos,
+                           state.node_vel, self._force, self._damp, tm.element_i, tm.element_j,
+                           tm.element_rest_length, tm.element_kac, tm.element_kpe, tm.element_b,
+                           tm.element_channel, tm.element_tension_only)
+        self._args_tail = (self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free,
+                           tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
+                           self.external_force, self._out)
+        self._args_state = state
 
     def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
         """Advance the state by one timestep; returns the gut volume [m^3] and pressure [Pa] before it."""
@@ -204,14 +225,16 @@ def default_warmup(style: BreathStyle) -> float:
 
 def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float = 60.0,
              warmup_s: float | None = None, progress: bool = False,
-             explicit_euler: bool = False) -> Recording:
+             explicit_euler: bool | None = None) -> Recording:
     """Warm up, then simulate ``seconds`` [s] of ``style`` and record at ``fps`` frames per second.
 
-    Recording starts at the start of an inhale. Raises SimulationDiverged on numerical blow-up.
+    Recording starts at the start of an inhale. ``explicit_euler`` overrides the model's integrator
+    choice for the soft points. Raises SimulationDiverged on numerical blow-up.
     """
     if seconds <= 0 or fps <= 0:
         raise ValueError("seconds and fps must be positive")
     sim = Simulator(model, explicit_euler=explicit_euler)
+    explicit_euler = sim.explicit
     state = sim.initial_state()
     dt = model.timestep
     warmup = default_warmup(style) if warmup_s is None else float(warmup_s)
@@ -252,6 +275,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     next_frame = int(frame_steps[0]) if n_frames else -1
     step1, step2, forces = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step
     m, d = sim.mj, state.data
+    bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]  # MuJoCo resets itself when it blows up
     for n in range(n_total):
         step1(m, d)
         if n == next_frame:
@@ -271,7 +295,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
             next_frame = int(frame_steps[frame]) if frame < n_frames else -1
         else:
             forces(state, chan_a, chan_r, n)
-            if n % check_every == 0 and not math.isfinite(sim._out[0]):
+            if n % check_every == 0 and (not math.isfinite(sim._out[0]) or bad_qacc.number):
                 state.time = n * dt
                 sim.check_finite(state)
         step2(m, d)

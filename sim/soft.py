@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def mesh_volume(points, faces):
     """Signed volume [m^3] of a closed mesh. points (P, 3) [m]; faces (F, 3) int, outward winding."""
     total = 0.0
@@ -23,7 +23,7 @@ def mesh_volume(points, faces):
     return total / 6.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def mesh_volume_indexed(points, index, faces):
     """Signed volume [m^3] of a closed mesh whose vertex k is points[index[k]]."""
     total = 0.0
@@ -36,7 +36,7 @@ def mesh_volume_indexed(points, index, faces):
     return total / 6.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals):
     """Add the gut's pressure forces to gut_force (G, 3) [N]; return (volume [m^3], pressure [Pa]).
 
@@ -73,7 +73,7 @@ def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
     return volume, pressure
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt, explicit):
     """Advance free gut vertices one step; fixed ones keep their position and zero velocity.
 

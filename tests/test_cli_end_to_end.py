@@ -102,3 +102,19 @@ def test_impact_keeps_the_gut_volume(tmp_path, capsys):
     assert result["first_contact_s"] is not None and result["peak_contact_force_n"] > 100.0
     assert result["gut_volume_error_max"] <= 0.005          # paper Sec. 6.2: below 0.5 %
     assert "gut volume error through the impact" in stdout
+
+
+def test_divergence_prints_one_line_from_the_real_process(tmp_path):
+    """Through a real process: exit status 3 and a single stderr line (MuJoCo's own warning text,
+    printed from C, must not reach the terminal)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "blown"
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--seconds", "1", "--warmup", "0",
+                           "--set", "timestep=0.005", "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 3
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert not out.exists() or not any(out.iterdir())

@@ -84,3 +84,15 @@ def test_two_minutes_stay_finite_and_steady(model, name):
     assert metrics["steady_state_cycles"] >= 20
     assert metrics["tidal_volume_variation"] < 0.02
     assert metrics["gut_volume_error_max"] <= 0.02
+
+
+def test_the_papers_explicit_euler_agrees_at_a_small_step():
+    """Sec. 6.1's explicit Euler, at a step small enough for it, gives the same breath."""
+    from pipeline.config import load_anatomy as load
+
+    style = load_style("casual")
+    fine = build_torso(load(overrides=["timestep=0.0002"]))
+    explicit = build_torso(load(overrides=["timestep=0.0002", 'integrator="explicit_euler"']))
+    vt = [compute_metrics(simulate(m, style, seconds=2 * style.period_s, fps=30.0, warmup_s=2 * style.period_s),
+                          m, style)["tidal_volume_l"] for m in (fine, explicit)]
+    assert vt[1] == pytest.approx(vt[0], rel=0.02)
