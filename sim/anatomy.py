@@ -80,9 +80,12 @@ class AnatomyConfig:
                     raise v.ConfigError(f"ribs.{key}[{k}]", f"be in [{lo:g}, {hi:g}]", x)
         widths = ribs["half_width"]
         for k in range(n):
-            if ribs["front_end_x"][k] >= widths[k] * 0.95 or ribs["joint_offset"] >= widths[k] * 0.5:
-                raise v.ConfigError(f"ribs.front_end_x[{k}]", "stay well inside the rib's half width",
-                                    ribs["front_end_x"][k])
+            if ribs["front_end_x"][k] >= widths[k] * 0.95:
+                raise v.ConfigError(f"ribs.front_end_x[{k}]",
+                                    f"stay below 95 % of ribs.half_width[{k}] = {widths[k]:g}", ribs["front_end_x"][k])
+            if ribs["joint_offset"] >= widths[k] * 0.5:
+                raise v.ConfigError("ribs.joint_offset", f"stay below half of ribs.half_width[{k}] = {widths[k]:g}",
+                                    ribs["joint_offset"])
         v.number(ribs, "joint_friction", "ribs", lo=0.0)
         for k, x in enumerate(v.vector(ribs, "joint_stiffness", "ribs", n)):
             if x < 0:
@@ -547,7 +550,8 @@ def _orient_outward(faces: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def ribcage_dimensions(model: TorsoModel) -> dict[str, float]:
-    """Overall size of the rest ribcage (ribs + sternum anchors and rib curves) [m]:
+    """Overall size of the rest ribcage [m] from the anchors on the ribs and the sternum (the rib
+    rings are sampled densely by the thorax surface and the intercostal attachments):
     width (x extent), depth (z extent), height (y extent)."""
     pts = model.anchor_rest[np.isin(model.anchor_body, np.concatenate([model.rib_body_ids,
                                                                         [len(model.body_names) - 1]]))]

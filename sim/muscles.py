@@ -23,7 +23,8 @@ def anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, a
 
     xpos (B, 3) [m], xmat (B, 9) row-major rotations, cvel (B, 6) MuJoCo com-based velocities
     [rad/s, m/s] (angular first, linear of the point at subtree_com[root]); anchor_local (A, 3) [m].
-    Writes out_pos (A, 3) [m] and out_vel (A, 3) [m/s] (the first A rows of the node arrays).
+    Writes rows 0..count-1 of out_pos (N, 3) [m] and out_vel (N, 3) [m/s] (the anchor rows of the node
+    arrays come first).
     """
     for p in range(count):
         b = anchor_body[p]

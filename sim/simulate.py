@@ -196,6 +196,8 @@ class Simulator:
             body = int(self.mj.dof_bodyid[dof]) if 0 <= dof < self.mj.nv else 0
             raise SimulationDiverged(t, f"rigid body {self.mj.body(body).name}",
                                      "MuJoCo reported an unstable acceleration")
+        if self._out[0] < 0.0:  # volume of the last step
+            raise SimulationDiverged(t, "the gut", "its surface turned inside out")
         finite_soft = bool(np.isfinite(state.node_pos).all())
         if finite_soft and not strains and np.isfinite(d.qpos).all():
             return
@@ -295,7 +297,8 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
             next_frame = int(frame_steps[frame]) if frame < n_frames else -1
         else:
             forces(state, chan_a, chan_r, n)
-            if n % check_every == 0 and (not math.isfinite(sim._out[0]) or bad_qacc.number):
+            # an inside-out gut has a finite volume but an infinite pressure: check both
+            if n % check_every == 0 and (not math.isfinite(sim._out[1]) or bad_qacc.number):
                 state.time = n * dt
                 sim.check_finite(state)
         step2(m, d)

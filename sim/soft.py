@@ -75,7 +75,7 @@ def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
 
 @njit(cache=True, fastmath=False, error_model="numpy")
 def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt, explicit):
-    """Advance free gut vertices one step; fixed ones keep their position and zero velocity.
+    """Advance free gut vertices one step; fixed ones are not touched (their velocity stays as set: 0).
 
     Forces: ``force`` (G, 3) [N] from elements and pressure, weight m g along -Y, and the viscous drag
     of the abdominal contents -c v (c = ``viscosity`` [N s/m] per vertex). Semi-implicit Euler with the

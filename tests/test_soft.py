@@ -179,8 +179,16 @@ def test_compressed_sphere_total_force_is_pressure_times_area(compressed):
     points, faces, pressure, force = compressed
     total = np.linalg.norm(force, axis=1).sum()
     assert total == pytest.approx(pressure * 4.0 * math.pi * R ** 2, rel=0.02)
-    # and, tighter, P times the polyhedron's own area (the per-vertex sums are nearly radial)
-    assert total == pytest.approx(pressure * surface_area(points, faces), rel=1e-3)
+    # each vertex's force is a sum over its faces of slightly different normals, so the magnitudes
+    # add up to a little less than P times the polyhedron's own area
+    assert 0.99 * pressure * surface_area(points, faces) < total <= pressure * surface_area(points, faces)
+
+
+def test_pressure_forces_satisfy_the_virial_identity(compressed):
+    """sum_v x_v . f_v = 3 P V exactly: each face's N is normal to its plane, so N.a = N.b = N.c."""
+    points, faces, pressure, force = compressed
+    virial = np.einsum("ij,ij->", points, force)
+    assert virial == pytest.approx(3.0 * pressure * mesh_volume(points, faces), rel=EXACT)
 
 
 def test_pressure_force_is_the_volume_gradient(compressed):
