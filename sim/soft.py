@@ -11,19 +11,6 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def mesh_volume(points, faces):
-    """Signed volume [m^3] of a closed mesh. points (P, 3) [m]; faces (F, 3) int, outward winding."""
-    total = 0.0
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay, az = points[a, 0], points[a, 1], points[a, 2]
-        bx, by, bz = points[b, 0], points[b, 1], points[b, 2]
-        cx, cy, cz = points[c, 0], points[c, 1], points[c, 2]
-        total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-    return total / 6.0
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
 def mesh_volume_indexed(points, index, faces):
     """Signed volume [m^3] of a closed mesh whose vertex k is points[index[k]]."""
     total = 0.0
@@ -34,6 +21,12 @@ def mesh_volume_indexed(points, index, faces):
         cx, cy, cz = points[c, 0], points[c, 1], points[c, 2]
         total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
     return total / 6.0
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def mesh_volume(points, faces):
+    """Signed volume [m^3] of a closed mesh. points (P, 3) [m]; faces (F, 3) int, outward winding."""
+    return mesh_volume_indexed(points, np.arange(points.shape[0]), faces)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")

@@ -17,6 +17,21 @@ class ConfigError(ValueError):
         super().__init__(f"{field} must {rule}, got {value!r}")
 
 
+_ABSENT = object()
+
+
+def _lookup(table: Mapping[str, Any], key: str, prefix: str, default: Any) -> tuple[str, Any]:
+    """(dotted field name, value); the value is _ABSENT when the key is missing and has a default.
+
+    A missing key without a default (``...``) is an error."""
+    field = f"{prefix}.{key}" if prefix else key
+    if key in table:
+        return field, table[key]
+    if default is ...:
+        raise ConfigError(field, "be given", None)
+    return field, _ABSENT
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -28,12 +43,9 @@ def number(table: Mapping[str, Any], key: str, prefix: str, default: Any = ..., 
 
     ``prefix`` is the dotted path of ``table`` used in messages (``diaphragm`` → ``diaphragm.r``).
     """
-    field = f"{prefix}.{key}" if prefix else key
-    if key not in table:
-        if default is ...:
-            raise ConfigError(field, "be given", None)
+    field, value = _lookup(table, key, prefix, default)
+    if value is _ABSENT:
         return default
-    value = table[key]
     if not _is_number(value) or not math.isfinite(float(value)):
         raise ConfigError(field, "be a finite number", value)
     value = float(value)
@@ -55,12 +67,9 @@ def number(table: Mapping[str, Any], key: str, prefix: str, default: Any = ..., 
 def integer(table: Mapping[str, Any], key: str, prefix: str, default: Any = ..., *,
             lo: int | None = None, hi: int | None = None) -> int:
     """Read ``table[key]`` as an int within [lo, hi]."""
-    field = f"{prefix}.{key}" if prefix else key
-    if key not in table:
-        if default is ...:
-            raise ConfigError(field, "be given", None)
+    field, value = _lookup(table, key, prefix, default)
+    if value is _ABSENT:
         return default
-    value = table[key]
     if not isinstance(value, int) or isinstance(value, bool):
         raise ConfigError(field, "be an integer", value)
     if (lo is not None and value < lo) or (hi is not None and value > hi):
@@ -70,12 +79,9 @@ def integer(table: Mapping[str, Any], key: str, prefix: str, default: Any = ...,
 
 def choice(table: Mapping[str, Any], key: str, prefix: str, options: tuple[str, ...], default: Any = ...) -> str:
     """Read ``table[key]`` as one of ``options``."""
-    field = f"{prefix}.{key}" if prefix else key
-    if key not in table:
-        if default is ...:
-            raise ConfigError(field, "be given", None)
+    field, value = _lookup(table, key, prefix, default)
+    if value is _ABSENT:
         return default
-    value = table[key]
     if value not in options:
         raise ConfigError(field, "be one of " + ", ".join(options), value)
     return value
@@ -83,12 +89,9 @@ def choice(table: Mapping[str, Any], key: str, prefix: str, options: tuple[str, 
 
 def vector(table: Mapping[str, Any], key: str, prefix: str, length: int, default: Any = ...) -> tuple[float, ...]:
     """Read ``table[key]`` as a list of ``length`` finite numbers."""
-    field = f"{prefix}.{key}" if prefix else key
-    if key not in table:
-        if default is ...:
-            raise ConfigError(field, "be given", None)
+    field, value = _lookup(table, key, prefix, default)
+    if value is _ABSENT:
         return default
-    value = table[key]
     if (not isinstance(value, (list, tuple)) or len(value) != length
             or not all(_is_number(v) and math.isfinite(float(v)) for v in value)):
         raise ConfigError(field, f"be a list of {length} finite numbers", value)
