@@ -147,24 +147,23 @@ def _plain(obj: Any) -> Any:
 
 
 # --------------------------------------------------------------------------------------------
-class _Builder:
-    """Accumulates anchors and elements while the torso is laid out."""
+class _Anchors:
+    """Anchors collected while the torso is laid out: (body, rest position) pairs, deduplicated."""
 
     def __init__(self) -> None:
-        self.anchor_body: list[int] = []
-        self.anchor_rest: list[np.ndarray] = []
+        self.body: list[int] = []
+        self.rest: list[np.ndarray] = []
         self._index: dict[tuple, int] = {}
 
-    def anchor(self, body: int, rest: np.ndarray) -> int:
+    def add(self, body: int, rest: np.ndarray) -> int:
         """Index of the anchor at ``rest`` [m] on ``body``; points met twice share one anchor."""
         rest = np.asarray(rest, dtype=np.float64)
         key = (body, *np.round(rest, 9))
         if key not in self._index:
-            self._index[key] = len(self.anchor_body)
-            self.anchor_body.append(body)
-            self.anchor_rest.append(rest)
+            self._index[key] = len(self.body)
+            self.body.append(body)
+            self.rest.append(rest)
         return self._index[key]
-
 
 
 class RibRing:
@@ -190,349 +189,389 @@ class RibRing:
         return s if front else math.pi - s
 
 
-def build_torso(cfg: AnatomyConfig) -> TorsoModel:
-    """Lay out the torso described by ``cfg`` and return the immutable model."""
-    d = cfg.data
-    rib_cfg, gut_cfg, mus = d["ribs"], d["gut"], d["muscles"]
-    n_ribs = int(rib_cfg["count"])
-    around = int(gut_cfg["around"])
-    thetas = 2.0 * math.pi * (np.arange(around) + 0.5) / around  # no point on a midline
+#: An element end while laying out: ("a", anchor index) or ("g", gut vertex index).
+End = tuple[str, int]
+SIDES = (1.0, -1.0)  #: +1 the body's left (+X), -1 its right
 
-    rings = [RibRing(rib_cfg["head_height_top"] - k * rib_cfg["head_spacing"], rib_cfg["half_width"][k],
-                     rib_cfg["half_depth"][k], rib_cfg["slope_deg"][k], rib_cfg["back_z"])
-             for k in range(n_ribs)]
 
-    # ---- rigid bodies: 1 spine, 2..11 left ribs, 12..21 right ribs, 22 sternum -------------------
-    spine_id, sternum_id = 1, 2 + 2 * n_ribs
-    left_id = lambda k: 2 + k          # noqa: E731  (rib k = 0..9 is anatomical rib k+1)
-    right_id = lambda k: 2 + n_ribs + k  # noqa: E731
-    side_sign = {left_id(k): 1.0 for k in range(n_ribs)} | {right_id(k): -1.0 for k in range(n_ribs)}
+class _TorsoLayout:
+    """Lays out one torso from a validated config; ``build()`` returns the TorsoModel.
 
-    rib_span = []  # (theta_head, theta_front) on the left side per rib
-    for k, ring in enumerate(rings):
-        rib_span.append((ring.theta_at_x(rib_cfg["joint_offset"], front=False),
-                         ring.theta_at_x(rib_cfg["front_end_x"][k], front=True)))
+    Each method adds one anatomical part, in the order ``build`` calls them (anchors and elements
+    are numbered in that order). Rigid bodies: 1 spine, 2..11 left ribs, 12..21 right ribs, 22
+    sternum. Gut vertices: wall rings 0..W (0 = pelvic floor, W = the rim at the costal margin), the
+    floor's centre, dome rings 0..D-1, the dome's apex.
+    """
 
-    def rib_point(k: int, side: float, s: float) -> np.ndarray:
+    def __init__(self, cfg: AnatomyConfig):
+        d = self.d = cfg.data
+        self.rib_cfg, self.gut_cfg, self.mus = d["ribs"], d["gut"], d["muscles"]
+        self.n_ribs = int(self.rib_cfg["count"])
+        self.around = int(self.gut_cfg["around"])
+        self.thetas = 2.0 * math.pi * (np.arange(self.around) + 0.5) / self.around  # no point on a midline
+        rc = self.rib_cfg
+        self.rings = [RibRing(rc["head_height_top"] - k * rc["head_spacing"], rc["half_width"][k],
+                              rc["half_depth"][k], rc["slope_deg"][k], rc["back_z"]) for k in range(self.n_ribs)]
+        # (theta_head, theta_front) of every rib on the left side
+        self.rib_span = [(ring.theta_at_x(rc["joint_offset"], front=False),
+                          ring.theta_at_x(rc["front_end_x"][k], front=True)) for k, ring in enumerate(self.rings)]
+        self.spine_id, self.sternum_id = 1, 2 + 2 * self.n_ribs
+        self.anchors = _Anchors()
+        self.elements: list[tuple] = []
+
+    # ---- geometry helpers --------------------------------------------------------------------
+    def rib_id(self, k: int, side: float) -> int:
+        """Body id of rib k (0..9 = anatomical rib k+1) on side +1 (left) / -1 (right)."""
+        return 2 + k if side > 0 else 2 + self.n_ribs + k
+
+    def rib_point(self, k: int, side: float, s: float) -> np.ndarray:
         """Point at parameter s (0 = head, 1 = anterior end) along rib k on side +1 (left) / -1."""
-        th_head, th_front = rib_span[k]
-        p = rings[k].point(th_head + s * (th_front - th_head))
+        th_head, th_front = self.rib_span[k]
+        p = self.rings[k].point(th_head + s * (th_front - th_head))
         return p * np.array([side, 1.0, 1.0])
 
-    bodies: list[RigidBodySpec] = []
-    spine_com = np.array(d["spine"]["com"], dtype=np.float64)
-    bodies.append(RigidBodySpec(name="spine", parent=0, origin=spine_com, mass=d["spine"]["mass"],
-                                com=spine_com, inertia=np.diag(d["spine"]["inertia"]), joint="ground",
-                                polyline=np.array([[0, 0.05, 0.0], [0, 0.62, 0.0], [0, 0.72, 0.03]])))
-    samples = np.linspace(0.0, 1.0, 41)
-    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
-        for k in range(n_ribs):
-            curve = np.array([rib_point(k, side, s) for s in samples])
-            bodies.append(RigidBodySpec(
-                name=f"rib_{'l' if side > 0 else 'r'}{k + 1}", parent=spine_id, origin=curve[0],
-                mass=rib_cfg["mass"], com=None, inertia=None, joint="ball", polyline=curve, rib_number=k + 1))
-    front = [rings[k].point(0.0) for k in range(STERNAL_RIBS)]
-    st_top, st_bottom = front[0] + [0, 0.01, 0.005], front[-1] + [0, -d["sternum"]["xiphoid_length"], 0.01]
-    st_curve = np.linspace(st_top, st_bottom, 12)
-    bodies.append(RigidBodySpec(name="sternum", parent=0, origin=st_curve.mean(axis=0), mass=d["sternum"]["mass"],
-                                com=None, inertia=None, joint="free", polyline=st_curve,
-                                radius=STERNUM_HALF_WIDTH))
-    bodies = [b.with_rod_inertia() for b in bodies]
-    body_origin = {i + 1: b.origin for i, b in enumerate(bodies)}
+    def sternum_point(self, y: float) -> np.ndarray:
+        """Point on the sternum's centre line at height y [m]."""
+        top, bottom = self.sternum_top, self.sternum_bottom
+        return top + (bottom - top) * (top[1] - y) / (top[1] - bottom[1])
 
-    B = _Builder()
-
-    def anchor(body: int, rest: np.ndarray) -> int:
-        return B.anchor(body, rest)
-
-    # ---- rib-ring anchors: where each ring point is bound ------------------------------------
-    def ring_binding(k: int, theta: float) -> int:
-        th_head, _ = rib_span[k]
-        p_x = math.sin(theta)
-        if abs(theta - math.pi) < (math.pi - th_head):
-            return spine_id
-        ring = rings[k]
-        if k < STERNAL_RIBS and math.cos(theta) > 0 and abs(ring.a * p_x) < rib_cfg["front_end_x"][k]:
-            return sternum_id
-        return left_id(k) if p_x > 0 else right_id(k)
-
-    ring_anchor = np.zeros((n_ribs, around), dtype=np.int64)
-    for k in range(n_ribs):
-        for j, th in enumerate(thetas):
-            ring_anchor[k, j] = anchor(ring_binding(k, th), rings[k].point(th))
-    apex_anchor = anchor(spine_id, np.array([0.0, rings[0].head_y + 0.025, rings[0].center_z - 0.01]))
-
-    # ---- gut vertices: wall rings 0..W (0 = pelvic floor, W = rim at the costal margin), dome -------
-    W, D = int(gut_cfg["wall_rings"]), int(gut_cfg["dome_rings"])
-    rim = np.array([rings[-1].point(th) for th in thetas])
-    floor = np.stack([gut_cfg["floor_half_width"] * np.sin(thetas), np.full(around, gut_cfg["floor_height"]),
-                      gut_cfg["floor_center_z"] + gut_cfg["floor_half_depth"] * np.cos(thetas)], axis=1)
-    axis_xz = np.array([0.0, (floor[:, 2].mean() + rim[:, 2].mean()) / 2])
-    verts: list[np.ndarray] = []
-    free: list[bool] = []
-    wall_index = np.zeros((W + 1, around), dtype=np.int64)
-    fixed_back = math.radians(gut_cfg["fixed_back_deg"])
-    for r in range(W + 1):
-        t = r / W
-        for j, th in enumerate(thetas):
-            p = (1 - t) * floor[j] + t * rim[j]
-            radial = np.array([p[0] - axis_xz[0], 0.0, p[2] - axis_xz[1]])
-            radial /= np.linalg.norm(radial) + 1e-12
-            p = p + gut_cfg["belly_bulge"] * math.sin(math.pi * t) * (0.5 + 0.5 * math.cos(th)) * radial
-            wall_index[r, j] = len(verts)
-            verts.append(p)
-            is_back = abs(th - math.pi) < fixed_back
-            free.append(r == W or (r > 0 and not is_back))
-    floor_center = len(verts)
-    verts.append(np.array([0.0, gut_cfg["floor_height"], gut_cfg["floor_center_z"]]))
-    free.append(False)
-    rim_center = rim.mean(axis=0)
-    apex_y = gut_cfg["dome_apex_height"]
-    dome_index = np.zeros((D, around), dtype=np.int64)
-    for q in range(D):
-        # horizontal scale from 1 at the rim to DOME_INNER_SCALE at the last ring: the central tendon
-        # stays a flat sheet of a few large faces instead of a fan of tiny, easily wrinkled ones
-        s = 1.0 - (1.0 - DOME_INNER_SCALE) * (q + 1) / D
-        for j in range(around):
-            p = rim_center + s * (rim[j] - rim_center)
-            p[1] = apex_y - (apex_y - rim[j, 1]) * s * s
-            dome_index[q, j] = len(verts)
-            verts.append(p)
-            free.append(True)
-    dome_apex = len(verts)
-    verts.append(np.array([rim_center[0], apex_y, rim_center[2]]))
-    free.append(True)
-    gut_rest = np.array(verts)
-    gut_free = np.array(free)
-
-    faces: list[tuple[int, int, int]] = []
-
-    def band(lower: np.ndarray, upper: np.ndarray) -> None:
-        for j in range(around):
-            jn = (j + 1) % around
-            faces.append((lower[j], lower[jn], upper[jn]))
-            faces.append((lower[j], upper[jn], upper[j]))
-
-    for r in range(W):
-        band(wall_index[r], wall_index[r + 1])
-    band(wall_index[W], dome_index[0])
-    for q in range(D - 1):
-        band(dome_index[q], dome_index[q + 1])
-    for j in range(around):
-        faces.append((dome_index[-1, j], dome_index[-1, (j + 1) % around], dome_apex))
-        faces.append((wall_index[0, (j + 1) % around], wall_index[0, j], floor_center))
-    gut_faces = _orient_outward(np.array(faces, dtype=np.int32), gut_rest)
-    gut_volume = signed_volume_np(gut_rest, gut_faces)
-
-    # Element endpoints are recorded as ("a", anchor) or ("g", vertex) and resolved at the end.
-    elements: list[tuple] = []
-
-    def add(end_i: tuple, end_j: tuple, group: str, channel: int, gains: Mapping[str, float],
+    def add(self, end_i: End, end_j: End, group: str, channel: int, gains: Mapping[str, float],
             tension_only: bool = True) -> None:
-        elements.append((end_i, end_j, group, channel, gains, tension_only))
+        """One Eq. 2 element (a pull-only muscle unless ``tension_only`` is False)."""
+        self.elements.append((end_i, end_j, group, channel, gains, tension_only))
 
-    def pos(end: tuple) -> np.ndarray:
-        return B.anchor_rest[end[1]] if end[0] == "a" else gut_rest[end[1]]
+    def rest_position(self, end: End) -> np.ndarray:
+        return self.anchors.rest[end[1]] if end[0] == "a" else self.gut_rest[end[1]]
 
-    # ---- intercostals (Fig. 3): outer run down and forward, inner down and back -----------------
-    n_ic = int(mus["intercostals_per_gap"])
-    ic = mus["intercostals"]
-    shift = 0.075  # rib-parameter offset of the lower attachment: fibres at about 45 deg to the ribs
-    snap = lambda s: round(s * RIB_ATTACHMENT_GRID) / RIB_ATTACHMENT_GRID  # noqa: E731
-    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
-        for k in range(n_ribs - 1):
-            for s in np.linspace(0.06, 0.80, n_ic):           # outer: tubercle to costochondral junction
-                up = anchor(id_of(k), rib_point(k, side, snap(s)))
-                lo = anchor(id_of(k + 1), rib_point(k + 1, side, snap(min(s + shift, 1.0))))
-                add(("a", up), ("a", lo), "outer_intercostals", CHANNEL_OUTER_INTERCOSTAL, ic)
-            for s in np.linspace(0.22, 0.98, n_ic):           # inner: rib angle to sternum
-                up = anchor(id_of(k), rib_point(k, side, snap(s)))
-                lo = anchor(id_of(k + 1), rib_point(k + 1, side, snap(max(s - shift, 0.0))))
-                add(("a", up), ("a", lo), "inner_intercostals", CHANNEL_INNER_INTERCOSTAL, ic)
+    # ---- parts -------------------------------------------------------------------------------
+    def skeleton(self) -> None:
+        """Rigid bodies: spine + head, 20 ribs on ball joints, the sternum (free, on cartilage)."""
+        d, rc = self.d, self.rib_cfg
+        spine_com = np.array(d["spine"]["com"], dtype=np.float64)
+        bodies = [RigidBodySpec(name="spine", parent=0, origin=spine_com, mass=d["spine"]["mass"],
+                                com=spine_com, inertia=np.diag(d["spine"]["inertia"]), joint="ground",
+                                polyline=np.array([[0, 0.05, 0.0], [0, 0.62, 0.0], [0, 0.72, 0.03]]))]
+        samples = np.linspace(0.0, 1.0, 41)
+        for side in SIDES:
+            for k in range(self.n_ribs):
+                curve = np.array([self.rib_point(k, side, s) for s in samples])
+                bodies.append(RigidBodySpec(
+                    name=f"rib_{'l' if side > 0 else 'r'}{k + 1}", parent=self.spine_id, origin=curve[0],
+                    mass=rc["mass"], com=None, inertia=None, joint="ball", polyline=curve, rib_number=k + 1))
+        front = [self.rings[k].point(0.0) for k in range(STERNAL_RIBS)]
+        self.sternum_top = front[0] + [0, 0.01, 0.005]
+        self.sternum_bottom = front[-1] + [0, -d["sternum"]["xiphoid_length"], 0.01]
+        st_curve = np.linspace(self.sternum_top, self.sternum_bottom, 12)
+        bodies.append(RigidBodySpec(name="sternum", parent=0, origin=st_curve.mean(axis=0),
+                                    mass=d["sternum"]["mass"], com=None, inertia=None, joint="free",
+                                    polyline=st_curve, radius=STERNUM_HALF_WIDTH))
+        self.bodies = [b.with_rod_inertia() for b in bodies]
 
-    # ---- scalenes: from the cervical spine down to ribs 1 and 2. Active in every quiet inspiration
-    # (Gandevia et al. 1996), they lift the top of the cage, which the intercostals below can only pull
-    # down. They share the outer intercostals' inspiratory drive.
-    neck_y = rings[0].head_y + 0.06
-    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
-        for k_rib, s_list in ((0, (0.25, 0.40, 0.55, 0.70)), (1, (0.30, 0.45))):
-            for q, s_att in enumerate(s_list):
-                origin = anchor(spine_id, np.array([side * (0.015 + 0.006 * q), neck_y - 0.01 * k_rib, 0.01]))
-                insert = anchor(id_of(k_rib), rib_point(k_rib, side, s_att))
-                add(("a", origin), ("a", insert), "scalenes", CHANNEL_OUTER_INTERCOSTAL, mus["scalenes"])
+    def rib_rings(self) -> None:
+        """The points of every rib ring, each bound to the bone beneath it (spine at the back,
+        sternum between the true ribs' ends, else the rib), and the thorax's apex above rib 1."""
+        def binding(k: int, theta: float) -> int:
+            th_head, _ = self.rib_span[k]
+            x_dir = math.sin(theta)
+            if abs(theta - math.pi) < (math.pi - th_head):
+                return self.spine_id
+            if (k < STERNAL_RIBS and math.cos(theta) > 0
+                    and abs(self.rings[k].a * x_dir) < self.rib_cfg["front_end_x"][k]):
+                return self.sternum_id
+            return self.rib_id(k, 1.0 if x_dir > 0 else -1.0)
 
-    # ---- costal cartilage (Table 2 sternum springs): a small truss per rib end -----------------
-    cart = mus["sternum_cartilage"]
-    st_line = lambda y: st_top + (st_bottom - st_top) * (st_top[1] - y) / (st_top[1] - st_bottom[1])  # noqa: E731
-    for side, id_of in ((1.0, left_id), (-1.0, right_id)):
-        for k in range(n_ribs):
-            tip = rib_point(k, side, 1.0)
-            near = rib_point(k, side, 0.9)
-            a_tip, a_near = anchor(id_of(k), tip), anchor(id_of(k), near)
-            if k < STERNAL_RIBS:
-                # on the sternum's edge, not its centre line, so the cartilage also resists its twist
-                edge = np.array([side * STERNUM_HALF_WIDTH * 0.75, 0.0, 0.0])
-                targets = [anchor(sternum_id, st_line(tip[1]) + edge),
-                           anchor(sternum_id, st_line(tip[1] + 0.015) + edge),
-                           anchor(sternum_id, st_line(tip[1] - 0.015) + edge)]
-                add(("a", a_tip), ("a", targets[0]), "sternum_cartilage", PASSIVE, cart, False)
-                add(("a", a_tip), ("a", targets[1]), "sternum_cartilage", PASSIVE, cart, False)
-                add(("a", a_near), ("a", targets[2]), "sternum_cartilage", PASSIVE, cart, False)
-            else:  # false ribs: cartilage joins the rib above near its anterior end
-                above = [anchor(id_of(k - 1), rib_point(k - 1, side, s)) for s in (0.88, 0.96, 1.0)]
-                add(("a", a_tip), ("a", above[0]), "sternum_cartilage", PASSIVE, cart, False)
-                add(("a", a_tip), ("a", above[1]), "sternum_cartilage", PASSIVE, cart, False)
-                add(("a", a_near), ("a", above[2]), "sternum_cartilage", PASSIVE, cart, False)
+        self.ring_anchor = np.zeros((self.n_ribs, self.around), dtype=np.int64)
+        for k in range(self.n_ribs):
+            for j, th in enumerate(self.thetas):
+                self.ring_anchor[k, j] = self.anchors.add(binding(k, th), self.rings[k].point(th))
+        top = self.rings[0]
+        self.apex_anchor = self.anchors.add(self.spine_id, np.array([0.0, top.head_y + 0.025, top.center_z - 0.01]))
 
-    # ---- diaphragm rim to the costal margin (Table 2 gut-rib springs, zero rest length) ----------
-    for j in range(around):
-        add(("g", int(wall_index[W, j])), ("a", int(ring_anchor[-1, j])), "gut_ribs", PASSIVE,
-            mus["gut_ribs"], False)
+    def gut(self) -> None:
+        """The gut's closed surface: abdominal wall (fixed back and bottom), the dome on top."""
+        g, around, thetas = self.gut_cfg, self.around, self.thetas
+        W, D = self.W, self.D = int(g["wall_rings"]), int(g["dome_rings"])
+        rim = np.array([self.rings[-1].point(th) for th in thetas])
+        floor = np.stack([g["floor_half_width"] * np.sin(thetas), np.full(around, g["floor_height"]),
+                          g["floor_center_z"] + g["floor_half_depth"] * np.cos(thetas)], axis=1)
+        axis_xz = np.array([0.0, (floor[:, 2].mean() + rim[:, 2].mean()) / 2])
+        verts: list[np.ndarray] = []
+        free: list[bool] = []
+        self.wall_index = np.zeros((W + 1, around), dtype=np.int64)
+        fixed_back = math.radians(g["fixed_back_deg"])
+        for r in range(W + 1):
+            t = r / W
+            for j, th in enumerate(thetas):
+                p = (1 - t) * floor[j] + t * rim[j]
+                radial = np.array([p[0] - axis_xz[0], 0.0, p[2] - axis_xz[1]])
+                radial /= np.linalg.norm(radial) + 1e-12
+                p = p + g["belly_bulge"] * math.sin(math.pi * t) * (0.5 + 0.5 * math.cos(th)) * radial
+                self.wall_index[r, j] = len(verts)
+                verts.append(p)
+                is_back = abs(th - math.pi) < fixed_back
+                free.append(r == W or (r > 0 and not is_back))
+        floor_center = len(verts)
+        verts.append(np.array([0.0, g["floor_height"], g["floor_center_z"]]))
+        free.append(False)
+        rim_center = rim.mean(axis=0)
+        apex_y = g["dome_apex_height"]
+        self.dome_index = np.zeros((D, around), dtype=np.int64)
+        for q in range(D):
+            # horizontal scale from 1 at the rim to DOME_INNER_SCALE at the last ring: the central
+            # tendon stays a flat sheet of a few large faces instead of a fan of tiny, easily wrinkled ones
+            s = 1.0 - (1.0 - DOME_INNER_SCALE) * (q + 1) / D
+            for j in range(around):
+                p = rim_center + s * (rim[j] - rim_center)
+                p[1] = apex_y - (apex_y - rim[j, 1]) * s * s
+                self.dome_index[q, j] = len(verts)
+                verts.append(p)
+                free.append(True)
+        self.dome_apex = len(verts)
+        verts.append(np.array([rim_center[0], apex_y, rim_center[2]]))
+        free.append(True)
+        self.gut_rest = np.array(verts)
+        self.gut_free = np.array(free)
 
-    # ---- diaphragm: radial fibres rim → central tendon, circumferential passive links ----------
-    dia = mus["diaphragm"]
-    # The muscular part runs from the costal margin up the zone of apposition; the top of the dome is
-    # the central tendon: passive and stiff, so the dome descends like a piston when the muscle shortens.
-    tendon = {"kpe": float(dia["kpe"]) * float(mus["tendon_stiffness_ratio"]), "b": dia["b"]}
-    n_muscular = int(round(D * float(mus["diaphragm_muscular_fraction"])))
-    for j in range(around):
-        chain = [int(wall_index[W, j])] + [int(dome_index[q, j]) for q in range(D)] + [dome_apex]
-        for seg, (p, q) in enumerate(zip(chain[:-1], chain[1:])):
-            if seg < n_muscular:
-                add(("g", p), ("g", q), "diaphragm", CHANNEL_DIAPHRAGM, dia)
-            else:
-                add(("g", p), ("g", q), "diaphragm", PASSIVE, tendon)
-    # Hoops around the dome push as well as pull: in a person the lungs and the rib cage hold the
-    # dome's sides out (the zone of apposition lies against the ribs); the model has no contact, and
-    # with pull-only hoops a shortening diaphragm would narrow the dome instead of lowering it.
-    hoop = {"kpe": float(dia["kpe"]) * float(mus["dome_hoop_stiffness_ratio"]), "b": dia["b"]}
-    for q in range(D):
+        rows = [self.wall_index[r] for r in range(W + 1)] + [self.dome_index[q] for q in range(D)]
+        faces = _bands(rows, around)
         for j in range(around):
-            add(("g", int(dome_index[q, j])), ("g", int(dome_index[q, (j + 1) % around])), "diaphragm",
-                PASSIVE, hoop, False)
+            faces.append((self.dome_index[-1, j], self.dome_index[-1, (j + 1) % around], self.dome_apex))
+            faces.append((self.wall_index[0, (j + 1) % around], self.wall_index[0, j], floor_center))
+        self.gut_faces = _orient_outward(np.array(faces, dtype=np.int32), self.gut_rest)
 
-    # ---- abdominal wall: transversus (horizontal), obliques (two diagonals), rectus (vertical, front)
-    to, rec = mus["transversus_obliques"], mus["rectus"]
-    rectus_half = math.radians(mus["rectus_columns_deg"])
-    in_rectus = [min(th, 2 * math.pi - th) < rectus_half for th in thetas]
+    def intercostals(self) -> None:
+        """Fig. 3: outer intercostals run down and forward, inner ones down and back."""
+        n_ic = int(self.mus["intercostals_per_gap"])
+        gains = self.mus["intercostals"]
+        shift = 0.075  # rib-parameter offset of the lower attachment: fibres at about 45 deg to the ribs
+        snap = lambda s: round(s * RIB_ATTACHMENT_GRID) / RIB_ATTACHMENT_GRID  # noqa: E731
+        add_anchor = self.anchors.add
+        for side in SIDES:
+            for k in range(self.n_ribs - 1):
+                upper, lower = self.rib_id(k, side), self.rib_id(k + 1, side)
+                for s in np.linspace(0.06, 0.80, n_ic):           # outer: tubercle to costochondral junction
+                    up = add_anchor(upper, self.rib_point(k, side, snap(s)))
+                    lo = add_anchor(lower, self.rib_point(k + 1, side, snap(min(s + shift, 1.0))))
+                    self.add(("a", up), ("a", lo), "outer_intercostals", CHANNEL_OUTER_INTERCOSTAL, gains)
+                for s in np.linspace(0.22, 0.98, n_ic):           # inner: rib angle to sternum
+                    up = add_anchor(upper, self.rib_point(k, side, snap(s)))
+                    lo = add_anchor(lower, self.rib_point(k + 1, side, snap(max(s - shift, 0.0))))
+                    self.add(("a", up), ("a", lo), "inner_intercostals", CHANNEL_INNER_INTERCOSTAL, gains)
 
-    def wall(r: int, j: int) -> int:
-        return int(wall_index[r, j % around])
+    def scalenes(self) -> None:
+        """From the cervical spine down to ribs 1 and 2. Active in every quiet inspiration (Gandevia et
+        al. 1996), they lift the top of the cage, which the intercostals below can only pull down.
+        They share the outer intercostals' inspiratory drive."""
+        neck_y = self.rings[0].head_y + 0.06
+        for side in SIDES:
+            for k, params in ((0, (0.25, 0.40, 0.55, 0.70)), (1, (0.30, 0.45))):
+                for q, s in enumerate(params):
+                    origin = self.anchors.add(self.spine_id,
+                                              np.array([side * (0.015 + 0.006 * q), neck_y - 0.01 * k, 0.01]))
+                    insert = self.anchors.add(self.rib_id(k, side), self.rib_point(k, side, s))
+                    self.add(("a", origin), ("a", insert), "scalenes", CHANNEL_OUTER_INTERCOSTAL,
+                             self.mus["scalenes"])
 
-    for r in range(W + 1):
+    def cartilage(self) -> None:
+        """Table 2's sternum springs: a small truss of costal cartilage at every rib's end."""
+        gains = self.mus["sternum_cartilage"]
+        add_anchor = self.anchors.add
+        for side in SIDES:
+            for k in range(self.n_ribs):
+                rib = self.rib_id(k, side)
+                tip = self.rib_point(k, side, 1.0)
+                a_tip, a_near = add_anchor(rib, tip), add_anchor(rib, self.rib_point(k, side, 0.9))
+                if k < STERNAL_RIBS:
+                    # on the sternum's edge, not its centre line, so the cartilage also resists its twist
+                    edge = np.array([side * STERNUM_HALF_WIDTH * 0.75, 0.0, 0.0])
+                    targets = [add_anchor(self.sternum_id, self.sternum_point(tip[1] + dy) + edge)
+                               for dy in (0.0, 0.015, -0.015)]
+                else:  # false ribs: cartilage joins the rib above near its anterior end
+                    above = self.rib_id(k - 1, side)
+                    targets = [add_anchor(above, self.rib_point(k - 1, side, s)) for s in (0.88, 0.96, 1.0)]
+                for start, target in zip((a_tip, a_tip, a_near), targets):
+                    self.add(("a", start), ("a", target), "sternum_cartilage", PASSIVE, gains, False)
+
+    def diaphragm(self) -> None:
+        """The rim's springs to the costal margin, the radial fibres and tendon, the dome's hoops."""
+        mus, around, W, D = self.mus, self.around, self.W, self.D
+        for j in range(around):   # Table 2's gut-rib springs, zero rest length
+            self.add(("g", int(self.wall_index[W, j])), ("a", int(self.ring_anchor[-1, j])), "gut_ribs",
+                     PASSIVE, mus["gut_ribs"], False)
+        dia = mus["diaphragm"]
+        # The muscular part runs from the costal margin up the zone of apposition; the top of the dome
+        # is the central tendon: passive and stiff, so the dome descends like a piston when the muscle
+        # shortens.
+        tendon = {"kpe": float(dia["kpe"]) * float(mus["tendon_stiffness_ratio"]), "b": dia["b"]}
+        n_muscular = int(round(D * float(mus["diaphragm_muscular_fraction"])))
         for j in range(around):
-            here = wall(r, j)
-            if 0 < r < W and (gut_free[here] or gut_free[wall(r, j + 1)]):
-                add(("g", here), ("g", wall(r, j + 1)), "transversus_obliques", PASSIVE, to)
-            if r < W:
-                for dj in (1, -1):
-                    other = wall(r + 1, j + dj)
-                    if gut_free[here] or gut_free[other]:
-                        add(("g", here), ("g", other), "transversus_obliques", PASSIVE, to)
-                if in_rectus[j]:
-                    add(("g", here), ("g", wall(r + 1, j)), "rectus", CHANNEL_RECTUS, rec)
-    for j in range(around):   # rectus insertions on the cartilage of ribs 5-7 and the xiphoid
-        if in_rectus[j]:
-            add(("g", wall(W - 1, j)), ("a", int(ring_anchor[STERNAL_RIBS - 1, j])), "rectus", CHANNEL_RECTUS, rec)
+            chain = [int(self.wall_index[W, j])] + [int(self.dome_index[q, j]) for q in range(D)] + [self.dome_apex]
+            for seg, (p, q) in enumerate(zip(chain[:-1], chain[1:])):
+                if seg < n_muscular:
+                    self.add(("g", p), ("g", q), "diaphragm", CHANNEL_DIAPHRAGM, dia)
+                else:
+                    self.add(("g", p), ("g", q), "diaphragm", PASSIVE, tendon)
+        # Hoops around the dome push as well as pull: in a person the lungs and the rib cage hold the
+        # dome's sides out (the zone of apposition lies against the ribs); the model has no contact,
+        # and with pull-only hoops a shortening diaphragm would narrow the dome instead of lowering it.
+        hoop = {"kpe": float(dia["kpe"]) * float(mus["dome_hoop_stiffness_ratio"]), "b": dia["b"]}
+        for q in range(D):
+            for j in range(around):
+                self.add(("g", int(self.dome_index[q, j])), ("g", int(self.dome_index[q, (j + 1) % around])),
+                         "diaphragm", PASSIVE, hoop, False)
 
-    # ---- landmarks -----------------------------------------------------------------------------
-    upper_chest = anchor(sternum_id, st_line(rings[1].point(0.0)[1]) + [0.0, 0.0, 0.015])
-    mid = W // 2
-    front_j = 0  # theta just left of the front midline
-    # The right hemidiaphragm's dome, where ultrasound measures excursion: near the top of our single
-    # dome, on the right (theta = 3/2 pi → x < 0).
-    right_dome = int(dome_index[D - 2, around * 3 // 4])
-    abdomen_ring = wall_index[mid].astype(np.int32)  # the umbilicus level, where belts measure (RIP)
-    landmark_defs = [("upper_chest", ("a", upper_chest)), ("abdomen_front", ("g", wall(mid, front_j))),
-                     ("diaphragm_dome_right", ("g", right_dome)), ("diaphragm_apex", ("g", dome_apex))]
+    def abdominal_wall(self) -> None:
+        """Transversus (horizontal), obliques (the two diagonals), rectus (vertical, in front, and on
+        to the cartilage of ribs 5-7 and the xiphoid)."""
+        to, rec = self.mus["transversus_obliques"], self.mus["rectus"]
+        around, W, free = self.around, self.W, self.gut_free
+        rectus_half = math.radians(self.mus["rectus_columns_deg"])
+        in_rectus = [min(th, 2 * math.pi - th) < rectus_half for th in self.thetas]
 
-    # ---- resolve nodes -------------------------------------------------------------------------
-    A = len(B.anchor_body)
+        def wall(r: int, j: int) -> int:
+            return int(self.wall_index[r, j % around])
 
-    # Anchors that elements pull on come first: only they are moved every step; the rest (thorax
-    # surface, landmarks) are placed when a frame is recorded.
-    used = sorted({e[k][1] for e in elements for k in (0, 1) if e[k][0] == "a"})
-    order = used + [a for a in range(A) if a not in set(used)]
-    new_index = np.empty(A, dtype=np.int64)
-    new_index[order] = np.arange(A)
+        for r in range(W + 1):
+            for j in range(around):
+                here = wall(r, j)
+                if 0 < r < W and (free[here] or free[wall(r, j + 1)]):
+                    self.add(("g", here), ("g", wall(r, j + 1)), "transversus_obliques", PASSIVE, to)
+                if r < W:
+                    for dj in (1, -1):
+                        other = wall(r + 1, j + dj)
+                        if free[here] or free[other]:
+                            self.add(("g", here), ("g", other), "transversus_obliques", PASSIVE, to)
+                    if in_rectus[j]:
+                        self.add(("g", here), ("g", wall(r + 1, j)), "rectus", CHANNEL_RECTUS, rec)
+        for j in range(around):
+            if in_rectus[j]:
+                self.add(("g", wall(W - 1, j)), ("a", int(self.ring_anchor[STERNAL_RIBS - 1, j])), "rectus",
+                         CHANNEL_RECTUS, rec)
 
-    def node(end: tuple) -> int:
-        return int(new_index[end[1]]) if end[0] == "a" else A + end[1]
+    def landmarks(self) -> list[tuple[str, End]]:
+        """Named points the measurements follow."""
+        upper_chest = self.anchors.add(self.sternum_id, self.sternum_point(self.rings[1].point(0.0)[1])
+                                       + [0.0, 0.0, 0.015])   # skin over the sternum at rib 2
+        mid = self.W // 2
+        # The right hemidiaphragm's dome, where ultrasound measures excursion: near the top of our
+        # single dome, on the right (theta = 3/2 pi → x < 0).
+        right_dome = int(self.dome_index[self.D - 2, self.around * 3 // 4])
+        return [("upper_chest", ("a", upper_chest)), ("abdomen_front", ("g", int(self.wall_index[mid, 0]))),
+                ("diaphragm_dome_right", ("g", right_dome)), ("diaphragm_apex", ("g", self.dome_apex))]
 
-    anchor_body = np.array(B.anchor_body, dtype=np.int32)[order]
-    anchor_rest = np.array(B.anchor_rest)[order]
-    anchor_local = anchor_rest - np.array([body_origin[b] for b in anchor_body])
-    E = len(elements)
-    ei = np.array([node(e[0]) for e in elements], dtype=np.int32)
-    ej = np.array([node(e[1]) for e in elements], dtype=np.int32)
-    rest_len = np.array([np.linalg.norm(pos(e[0]) - pos(e[1])) for e in elements])
-    kac = np.array([float(e[4].get("kac", 0.0)) if e[3] != PASSIVE else 0.0 for e in elements])
-    kpe = np.array([float(e[4]["kpe"]) for e in elements])
-    bb = np.array([float(e[4]["b"]) for e in elements])
-    channel = np.array([e[3] for e in elements], dtype=np.int32)
-    tension = np.array([e[5] for e in elements], dtype=bool)
-    group = np.array([GROUP_NAMES.index(e[2]) for e in elements], dtype=np.int32)
-    assert E > 0
+    def thorax_surface(self) -> tuple[list[End], np.ndarray]:
+        """The lung cavity's closed surface: apex cap, rib rings 1..9, the diaphragm's rim, the dome.
 
-    # ---- thorax surface: apex cap, rib rings 1..9, the diaphragm rim, the dome ------------------
-    rows = [[("a", int(a)) for a in ring_anchor[k]] for k in range(n_ribs - 1)]
-    rows.append([("g", int(x)) for x in wall_index[W]])
-    rows += [[("g", int(x)) for x in dome_index[q]] for q in range(D)]
-    flat = [("a", apex_anchor)] + [e for row in rows for e in row] + [("g", dome_apex)]
-    thorax_nodes = np.array([node(e) for e in flat], dtype=np.int32)
-    base = lambda row: 1 + row * around  # noqa: E731
-    tf = []
-    for j in range(around):
-        tf.append((0, base(0) + (j + 1) % around, base(0) + j))
-    for row in range(len(rows) - 1):
+        Returns its vertices as element ends and its faces (M, 3), outward."""
+        around = self.around
+        rows = [[("a", int(a)) for a in self.ring_anchor[k]] for k in range(self.n_ribs - 1)]
+        rows.append([("g", int(x)) for x in self.wall_index[self.W]])
+        rows += [[("g", int(x)) for x in self.dome_index[q]] for q in range(self.D)]
+        ends = [("a", self.apex_anchor)] + [e for row in rows for e in row] + [("g", self.dome_apex)]
+        faces = [(0, 1 + (j + 1) % around, 1 + j) for j in range(around)]
+        faces += _bands([1 + row * around + np.arange(around) for row in range(len(rows))], around)
+        last_row, last = 1 + (len(rows) - 1) * around, len(ends) - 1
+        faces += [(last_row + j, last_row + (j + 1) % around, last) for j in range(around)]
+        rest = np.array([self.rest_position(e) for e in ends])
+        return ends, _orient_outward(np.array(faces, dtype=np.int32), rest)
+
+    def rib_lift_axes(self) -> tuple[list[int], np.ndarray]:
+        """Rib body ids (left 1..10, right 1..10) and, per rib, the horizontal axis in the spine frame
+        (world-aligned at rest) about which a positive rotation raises the rib's anterior end."""
+        ids, axes = [], []
+        for side in SIDES:
+            for k in range(self.n_ribs):
+                head, tip = self.rib_point(k, side, 0.0), self.rib_point(k, side, 1.0)
+                lever = tip - head
+                lever[1] = 0.0
+                axis = np.cross(lever, [0.0, 1.0, 0.0])
+                axis /= np.linalg.norm(axis)
+                if np.cross(axis, tip - head)[1] < 0:
+                    axis = -axis
+                ids.append(self.rib_id(k, side))
+                axes.append(axis)
+        return ids, np.array(axes)
+
+    # ---- assembly ----------------------------------------------------------------------------
+    def build(self) -> TorsoModel:
+        self.skeleton()
+        self.rib_rings()
+        self.gut()
+        self.intercostals()
+        self.scalenes()
+        self.cartilage()
+        self.diaphragm()
+        self.abdominal_wall()
+        landmark_defs = self.landmarks()
+
+        # Anchors that elements pull on come first: only they are moved every step; the rest (thorax
+        # surface, landmarks) are placed when a frame is recorded.
+        A = len(self.anchors.body)
+        used = sorted({e[k][1] for e in self.elements for k in (0, 1) if e[k][0] == "a"})
+        used_set = set(used)
+        order = used + [a for a in range(A) if a not in used_set]
+        new_index = np.empty(A, dtype=np.int64)
+        new_index[order] = np.arange(A)
+
+        def node(end: End) -> int:
+            return int(new_index[end[1]]) if end[0] == "a" else A + end[1]
+
+        body_origin = {i + 1: b.origin for i, b in enumerate(self.bodies)}
+        anchor_body = np.array(self.anchors.body, dtype=np.int32)[order]
+        anchor_rest = np.array(self.anchors.rest)[order]
+        anchor_local = anchor_rest - np.array([body_origin[b] for b in anchor_body])
+        els = self.elements
+        thorax_ends, thorax_faces = self.thorax_surface()
+        rib_ids, lift_axes = self.rib_lift_axes()
+        d, g, mus = self.d, self.gut_cfg, self.mus
+        free_count = int(self.gut_free.sum())
+        return TorsoModel(
+            mjcf=build_mjcf(self.bodies, d, timestep=d["timestep"], gravity=d["gravity"]),
+            timestep=float(d["timestep"]), gravity=float(d["gravity"]),
+            explicit_euler=d.get("integrator", INTEGRATORS[0]) == "explicit_euler",
+            gut_gravity=float(d["gravity"]) if g.get("gravity", False) else 0.0,
+            body_names=("world",) + tuple(b.name for b in self.bodies),
+            rib_body_ids=np.array(rib_ids, dtype=np.int32), rib_lift_axes=lift_axes,
+            anchor_body=anchor_body, anchor_local=anchor_local, anchor_rest=anchor_rest,
+            active_anchor_count=len(used),
+            gut_rest=self.gut_rest, gut_free=self.gut_free, gut_vertex_mass=float(g["wall_mass"]) / free_count,
+            gut_viscosity=float(g["damping_rate"]) * float(g["wall_mass"]) / free_count,
+            gut_faces=self.gut_faces, gut_rest_volume=float(signed_volume_np(self.gut_rest, self.gut_faces)),
+            kappa=float(g["kappa"]),
+            activation_rise_s=float(mus["activation_rise_s"]), activation_fall_s=float(mus["activation_fall_s"]),
+            element_i=np.array([node(e[0]) for e in els], dtype=np.int32),
+            element_j=np.array([node(e[1]) for e in els], dtype=np.int32),
+            element_rest_length=np.array([np.linalg.norm(self.rest_position(e[0]) - self.rest_position(e[1]))
+                                          for e in els]),
+            element_kac=np.array([float(e[4].get("kac", 0.0)) if e[3] != PASSIVE else 0.0 for e in els]),
+            element_kpe=np.array([float(e[4]["kpe"]) for e in els]),
+            element_b=np.array([float(e[4]["b"]) for e in els]),
+            element_channel=np.array([e[3] for e in els], dtype=np.int32),
+            element_tension_only=np.array([e[5] for e in els], dtype=bool),
+            element_group=np.array([GROUP_NAMES.index(e[2]) for e in els], dtype=np.int32),
+            group_names=GROUP_NAMES,
+            thorax_nodes=np.array([node(e) for e in thorax_ends], dtype=np.int32), thorax_faces=thorax_faces,
+            landmark_names=tuple(n for n, _ in landmark_defs),
+            landmark_nodes=np.array([node(e) for _, e in landmark_defs], dtype=np.int32),
+            dome_vertices=np.concatenate([self.dome_index.reshape(-1), [self.dome_apex]]).astype(np.int32),
+            abdomen_ring=self.wall_index[self.W // 2].astype(np.int32),  # the umbilicus level (RIP belts)
+            config=d)
+
+
+def build_torso(cfg: AnatomyConfig) -> TorsoModel:
+    """Lay out the torso described by ``cfg`` and return the immutable model."""
+    return _TorsoLayout(cfg).build()
+
+
+def _bands(rows: list[np.ndarray], around: int) -> list[tuple[int, int, int]]:
+    """Triangles joining consecutive closed rings of ``around`` vertex indices (two per quad)."""
+    faces = []
+    for lower, upper in zip(rows[:-1], rows[1:]):
         for j in range(around):
             jn = (j + 1) % around
-            a0, a1, b0, b1 = base(row) + j, base(row) + jn, base(row + 1) + j, base(row + 1) + jn
-            tf.append((a0, a1, b1))
-            tf.append((a0, b1, b0))
-    last = len(flat) - 1
-    for j in range(around):
-        tf.append((base(len(rows) - 1) + j, base(len(rows) - 1) + (j + 1) % around, last))
-    thorax_rest = np.array([pos(e) for e in flat])
-    thorax_faces = _orient_outward(np.array(tf, dtype=np.int32), thorax_rest)
-
-    # ---- rib lift axes (in the spine frame, which is world-aligned at rest) ---------------------
-    lift_axes = []
-    rib_ids = [left_id(k) for k in range(n_ribs)] + [right_id(k) for k in range(n_ribs)]
-    for b in rib_ids:
-        side = side_sign[b]
-        k = (b - 2) % n_ribs
-        head, tip = rib_point(k, side, 0.0), rib_point(k, side, 1.0)
-        lever = tip - head
-        lever[1] = 0.0
-        axis = np.cross(lever, [0.0, 1.0, 0.0])   # rotation about this axis moves the tip up
-        axis /= np.linalg.norm(axis)
-        if np.cross(axis, tip - head)[1] < 0:
-            axis = -axis
-        lift_axes.append(axis)
-
-    mjcf = build_mjcf(bodies, d, timestep=d["timestep"], gravity=d["gravity"])
-    free_count = int(gut_free.sum())
-    return TorsoModel(
-        mjcf=mjcf, timestep=float(d["timestep"]), gravity=float(d["gravity"]),
-        explicit_euler=d.get("integrator", INTEGRATORS[0]) == "explicit_euler",
-        gut_gravity=float(d["gravity"]) if gut_cfg.get("gravity", False) else 0.0,
-        body_names=("world",) + tuple(b.name for b in bodies),
-        rib_body_ids=np.array(rib_ids, dtype=np.int32), rib_lift_axes=np.array(lift_axes),
-        anchor_body=anchor_body, anchor_local=anchor_local, anchor_rest=anchor_rest,
-        active_anchor_count=len(used),
-        gut_rest=gut_rest, gut_free=gut_free, gut_vertex_mass=float(gut_cfg["wall_mass"]) / free_count,
-        gut_viscosity=float(gut_cfg["damping_rate"]) * float(gut_cfg["wall_mass"]) / free_count,
-        gut_faces=gut_faces, gut_rest_volume=float(gut_volume), kappa=float(gut_cfg["kappa"]),
-        activation_rise_s=float(mus["activation_rise_s"]), activation_fall_s=float(mus["activation_fall_s"]),
-        element_i=ei, element_j=ej, element_rest_length=rest_len, element_kac=kac, element_kpe=kpe,
-        element_b=bb, element_channel=channel, element_tension_only=tension, element_group=group,
-        group_names=GROUP_NAMES, thorax_nodes=thorax_nodes, thorax_faces=thorax_faces,
-        landmark_names=tuple(n for n, _ in landmark_defs),
-        landmark_nodes=np.array([node(e) for _, e in landmark_defs], dtype=np.int32),
-        dome_vertices=np.concatenate([dome_index.reshape(-1), [dome_apex]]).astype(np.int32),
-        abdomen_ring=abdomen_ring,
-        config=d)
+            faces.append((int(lower[j]), int(lower[jn]), int(upper[jn])))
+            faces.append((int(lower[j]), int(upper[jn]), int(upper[j])))
+    return faces
 
 
 def signed_volume_np(points: np.ndarray, faces: np.ndarray) -> float:
