@@ -1,0 +1,335 @@
+"""Secondary layer (paper Sec. 8): shoulders and arms, pectorals and shoulder bulk, driven one way.
+
+A second pass over a finished torso recording. The trunk's bones become MuJoCo mocap bodies that
+follow the recorded poses; on them hang, per side, a chain of a shoulder girdle (clavicle and
+scapula as one body, on a ball joint at the top of the sternum), an upper arm (ball joint at the
+shoulder) and a forearm (hinge at the elbow), in a seated rest pose with the arms at the sides and
+the forearms forward. About 50 "misc. shoulder" elements (Table 1) tie them to spine, ribs and
+sternum. Two pairs of volume-preserving soft bodies, the pectorals and the shoulders' bulk
+(trapezius and deltoid), are attached by zero-length springs; the shoulder bodies also have a few
+internal supports. The trunk never feels any of it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
+from .model import TorsoModel
+from .recording import Recording
+from .simulate import SimulationDiverged
+from .soft import integrate_vertices, pressure_forces
+
+TIMESTEP = 1.0 / 720.0        #: s, as the torso
+GRAVITY = 9.81
+GIRDLE_MASS, UPPER_ARM_MASS, FOREARM_MASS = 1.4, 2.0, 1.6  #: kg per side (Dempster's segment tables)
+SOFT_MASS = {"pectoral": 0.4, "shoulder": 0.6}  #: kg per body
+SOFT_KAPPA = 2.0e5            #: Pa; volume kept within a fraction of a percent
+SURFACE_KPE, SURFACE_B = 800.0, 0.5     #: N/m, N s/m: the soft bodies' surface springs (push and pull)
+ATTACH_KPE, ATTACH_B = 1500.0, 1.0      #: zero-length attachment springs
+SUPPORT_KPE = 600.0           #: the shoulder body's internal supports
+SHOULDER_KPE, SHOULDER_B = 300.0, 2.0  #: misc. shoulder muscle elements (pull only); Table 1 kpe 10, b 1
+JOINT_DAMPING = 1.5           #: N m s/rad at the shoulder girdle, shoulder and elbow
+JOINT_STIFFNESS = 8.0         #: N m/rad, holding the seated pose against gravity with the muscles
+SOFT_DRAG_RATE = 200.0        #: 1/s, drag of the soft bodies' points (as the gut's)
+SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
+#: s on the recording's first pose before following it: the arms sag under their weight and the soft
+#: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
+SETTLE_S = 6.0
+
+
+def icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosphere: vertices (N, 3) and outward faces (M, 3)."""
+    t = (1.0 + 5 ** 0.5) / 2.0
+    verts = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+             (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    faces = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
+             (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5),
+             (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+    v = [np.array(p, dtype=float) / np.linalg.norm(p) for p in verts]
+    for _ in range(subdivisions):
+        cache: dict[tuple[int, int], int] = {}
+
+        def mid(i: int, j: int) -> int:
+            key = (min(i, j), max(i, j))
+            if key not in cache:
+                m = v[i] + v[j]
+                v.append(m / np.linalg.norm(m))
+                cache[key] = len(v) - 1
+            return cache[key]
+
+        faces = [f for a, b, c in faces for f in ((a, mid(a, b), mid(a, c)), (b, mid(b, c), mid(a, b)),
+                                                  (c, mid(a, c), mid(b, c)), (mid(a, b), mid(b, c), mid(a, c)))]
+    return np.array(v), np.array(faces, dtype=np.int64)
+
+
+def _edges(faces: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0)
+
+
+@dataclass(frozen=True)
+class SecondaryRecording:
+    """The secondary layer over a torso recording, at the same frames.
+
+    time (F,) [s]; meshes: name → (vertices (F, N, 3) float32 [m], faces (M, 3)); arm_body_names and
+    arm_positions (F, 6, 3), arm_quaternions (F, 6, 4); volume_error_max per soft body (fraction).
+    """
+
+    time: np.ndarray
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]]
+    arm_body_names: tuple[str, ...]
+    arm_positions: np.ndarray
+    arm_quaternions: np.ndarray
+    volume_error_max: dict[str, float]
+
+
+def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
+    """Quaternions between frames k and k+1 of q (F, B, 4), normalised linear blend (small steps)."""
+    a, b = q[k], q[min(k + 1, len(q) - 1)]
+    b = np.where((np.einsum("bi,bi->b", a, b) < 0)[:, None], -b, b)
+    out = (1 - frac) * a + frac * b
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryRecording:
+    """Run the secondary layer through a torso recording (one way: the trunk is prescribed)."""
+    # ---- rest pose of the trunk: every bone's origin when the MJCF is at its rest configuration
+    trunk = mujoco.MjModel.from_xml_string(model.mjcf)
+    trunk_data = mujoco.MjData(trunk)
+    mujoco.mj_forward(trunk, trunk_data)
+    names = list(model.body_names[1:])
+    rest_origin = {n: trunk_data.xpos[i + 1].copy() for i, n in enumerate(names)}
+    anchor_rest = model.anchor_rest
+    sternum_top = max((anchor_rest[p] for p in range(model.anchor_count)
+                       if model.body_names[model.anchor_body[p]] == "sternum"), key=lambda p: p[1])
+
+    # ---- MJCF: mocap trunk + arm chains ----------------------------------------------------------
+    def v(x):
+        return " ".join(f"{c:.9g}" for c in x)
+
+    lines = ['<mujoco model="tidal_secondary">', '  <compiler angle="radian" inertiafromgeom="false"/>',
+             f'  <option timestep="{TIMESTEP:.9g}" gravity="0 {-GRAVITY:.9g} 0" integrator="Euler">',
+             '    <flag contact="disable" constraint="disable"/>', '  </option>', '  <worldbody>']
+    for n in names:
+        if n != "sternum":
+            lines.append(f'    <body name="{n}" mocap="true" pos="{v(rest_origin[n])}"/>')
+    # the shoulder girdles hang from the sternum (the sternoclavicular joints): nested in its mocap body
+    lines.append(f'    <body name="sternum" mocap="true" pos="{v(rest_origin["sternum"])}">')
+    arm_names = []
+    chain_points = {}
+    for side, tag in ((1.0, "l"), (-1.0, "r")):
+        sc = sternum_top + np.array([side * 0.025, 0.0, -0.005])          # sternoclavicular joint
+        acromion = np.array([side * 0.185, sternum_top[1] + 0.025, -0.02])
+        elbow = acromion + np.array([side * 0.01, -0.29, 0.0])
+        wrist = elbow + np.array([0.0, -0.02, 0.26])                      # forearm forward on the lap
+        chain_points[tag] = (sc, acromion, elbow, wrist)
+        girdle_com = 0.5 * (sc + acromion) + np.array([0.0, -0.02, -0.04])  # scapula behind
+        upper_com, fore_com = 0.5 * (acromion + elbow), 0.5 * (elbow + wrist)
+        lines += [
+            f'    <body name="girdle_{tag}" pos="{v(sc - rest_origin["sternum"])}">',
+            f'      <joint name="sc_{tag}" type="ball" damping="{JOINT_DAMPING}" stiffness="{JOINT_STIFFNESS * 4}"/>',
+            f'      <inertial pos="{v(girdle_com - sc)}" mass="{GIRDLE_MASS}" diaginertia="0.004 0.004 0.004"/>',
+            f'      <body name="upper_arm_{tag}" pos="{v(acromion - sc)}">',
+            f'        <joint name="gh_{tag}" type="ball" damping="{JOINT_DAMPING}" stiffness="{JOINT_STIFFNESS}"/>',
+            f'        <inertial pos="{v(upper_com - acromion)}" mass="{UPPER_ARM_MASS}" diaginertia="0.014 0.002 0.014"/>',
+            f'        <body name="forearm_{tag}" pos="{v(elbow - acromion)}">',
+            f'          <joint name="elbow_{tag}" type="hinge" axis="1 0 0" damping="{JOINT_DAMPING}" '
+            f'stiffness="{JOINT_STIFFNESS}"/>',
+            f'          <inertial pos="{v(fore_com - elbow)}" mass="{FOREARM_MASS}" diaginertia="0.009 0.009 0.001"/>',
+            '        </body>', '      </body>', '    </body>']
+        arm_names += [f"girdle_{tag}", f"upper_arm_{tag}", f"forearm_{tag}"]
+    lines += ['    </body>', '  </worldbody>', '</mujoco>']
+    mj = mujoco.MjModel.from_xml_string("\n".join(lines))
+    d = mujoco.MjData(mj)
+    # The arms' weight is carried at rest: gravity compensation would hide the shoulders' sag under
+    # the breath, so instead the joints' springs are preloaded by settling below.
+    body_id = {mj.body(i).name: i for i in range(mj.nbody)}
+    mocap_of = {n: mj.body_mocapid[body_id[n]] for n in names}
+    arm_ids = [body_id[n] for n in arm_names]
+    mujoco.mj_forward(mj, d)
+    arm_origin = {n: d.xpos[body_id[n]].copy() for n in arm_names}
+    trunk_origin = {n: rest_origin[n] for n in names}
+
+    # ---- anchors (points on trunk bones or arm bodies) and soft bodies ---------------------------
+    anchor_body, anchor_point = [], []
+
+    def anchor(body: str, p: np.ndarray) -> int:
+        anchor_body.append(body_id[body])
+        anchor_point.append(np.asarray(p, dtype=float))
+        return len(anchor_body) - 1
+
+    def nearest_trunk_anchor(p: np.ndarray, bodies: tuple[str, ...]) -> tuple[str, np.ndarray]:
+        """The torso anchor nearest to p among the given bones: (bone name, its rest position)."""
+        mask = np.isin([model.body_names[b] for b in model.anchor_body], bodies)
+        idx = np.flatnonzero(mask)
+        k = idx[np.argmin(np.linalg.norm(anchor_rest[idx] - p, axis=1))]
+        return model.body_names[model.anchor_body[k]], anchor_rest[k]
+
+    soft_rest, soft_faces, soft_mass, soft_offset = [], [], [], []
+    elements: list[tuple[tuple[str, int], tuple[str, int], float, float, bool]] = []
+    unit, unit_faces = icosphere(2)
+    upper_ribs = tuple(f"rib_{s}{k}" for s in "lr" for k in range(1, 6)) + ("sternum",)
+    offset = 0
+    for side, tag in ((1.0, "l"), (-1.0, "r")):
+        sc, acromion, elbow, _ = chain_points[tag]
+        # pectoral: a flat lens over ribs 2-5 beside the sternum, reaching to the upper arm
+        centre = np.array([side * 0.085, sternum_top[1] - 0.075, 0.0])
+        centre[2] = max(anchor_rest[:, 2][np.abs(anchor_rest[:, 1] - centre[1]) < 0.03].max(), 0.0) + 0.012
+        pect = centre + unit * np.array([0.075, 0.055, 0.014])
+        # shoulder bulk: over the top of the girdle and the head of the humerus
+        sh_centre = 0.5 * (acromion + sc) + np.array([side * 0.03, 0.02, -0.02])
+        shoulder = sh_centre + unit * np.array([0.075, 0.035, 0.055])
+        for name, verts, mass in ((f"pectoral_{tag}", pect, SOFT_MASS["pectoral"]),
+                                  (f"shoulder_{tag}", shoulder, SOFT_MASS["shoulder"])):
+            soft_rest.append(verts)
+            soft_faces.append(unit_faces + offset)
+            soft_mass.append(np.full(len(verts), mass / len(verts)))
+            soft_offset.append((name, offset, len(verts)))
+            for a, b in _edges(unit_faces):
+                elements.append((("s", offset + a), ("s", offset + b), SURFACE_KPE, SURFACE_B, False))
+            offset += len(verts)
+    soft_rest_all = np.concatenate(soft_rest)
+    soft_faces_list = soft_faces
+
+    def attach(vertex: int, body: str, p: np.ndarray, kpe: float = ATTACH_KPE) -> None:
+        elements.append((("s", vertex), ("a", anchor(body, p)), kpe, ATTACH_B, False))
+
+    for name, start, count in soft_offset:
+        tag = name[-1]
+        side = 1.0 if tag == "l" else -1.0
+        sc, acromion, elbow, _ = chain_points[tag]
+        verts = soft_rest_all[start:start + count]
+        centre = verts.mean(axis=0)
+        for k, p in enumerate(verts):
+            g = start + k
+            if name.startswith("pectoral"):
+                if p[2] < centre[2]:            # the back face lies on the ribs and sternum
+                    bone, _ = nearest_trunk_anchor(p, upper_ribs)
+                    attach(g, bone, p)
+                elif abs(p[0]) > abs(centre[0]) + 0.055:   # the lateral tip inserts on the humerus
+                    attach(g, f"upper_arm_{tag}", p)
+            else:
+                if p[1] < centre[1] - 0.01:     # the underside rests on the girdle and the arm's head
+                    attach(g, f"girdle_{tag}" if abs(p[0]) < abs(acromion[0]) else f"upper_arm_{tag}", p)
+                if k % 12 == 0:                 # internal supports from the girdle's inside
+                    elements.append((("s", g), ("a", anchor(f"girdle_{tag}", 0.5 * (sc + acromion))),
+                                     SUPPORT_KPE, ATTACH_B, False))
+        # misc. shoulder muscles (Table 1): about 25 per side, pulling only
+        top_spine = np.array([0.0, sternum_top[1] + 0.08, -0.03])
+        if name.startswith("shoulder"):
+            continue
+        girdle_points = [sc + (acromion - sc) * f + np.array([0, 0, -0.05 * f]) for f in np.linspace(0.2, 1.0, 5)]
+        muscle_defs = []
+        for q, gp in enumerate(girdle_points):                               # trapezius (upper)
+            muscle_defs.append((("spine", top_spine + [side * 0.01 * q, -0.01 * q, 0]), (f"girdle_{tag}", gp)))
+        for q in range(6):                                                    # rhomboids, levator
+            sp = np.array([side * 0.01, sternum_top[1] - 0.02 * q, -0.05])
+            muscle_defs.append((("spine", sp), (f"girdle_{tag}", sc + (acromion - sc) * 0.6 + [0, -0.03 * q, -0.07])))
+        for k in range(1, 9):                                                 # serratus anterior
+            rib = f"rib_{tag}{k}"
+            bone, p = nearest_trunk_anchor(np.array([side * 0.15, sternum_top[1] - 0.02 * k, 0.02]), (rib,))
+            muscle_defs.append(((bone, p), (f"girdle_{tag}", sc + (acromion - sc) * 0.7 + [0, -0.04, -0.08])))
+        for k in (3, 4, 5):                                                   # pectoralis minor
+            bone, p = nearest_trunk_anchor(np.array([side * 0.07, sternum_top[1] - 0.03 * k, 0.12]), (f"rib_{tag}{k}",))
+            muscle_defs.append(((bone, p), (f"girdle_{tag}", acromion + [-side * 0.04, -0.02, 0.03])))
+        for k in range(4):                                                    # pectoralis major, latissimus
+            bone, p = nearest_trunk_anchor(np.array([side * 0.05, sternum_top[1] - 0.03 * k, 0.14]), ("sternum",))
+            muscle_defs.append(((bone, p), (f"upper_arm_{tag}", acromion + [0, -0.08, 0.0])))
+        for (bone_a, pa), (bone_b, pb) in muscle_defs:
+            elements.append((("a", anchor(bone_a, pa)), ("a", anchor(bone_b, pb)), SHOULDER_KPE, SHOULDER_B, True))
+
+    # ---- flatten into the kernels' arrays ------------------------------------------------------------
+    A = len(anchor_body)
+    origin_of = {**{body_id[n]: trunk_origin[n] for n in names}, **{body_id[n]: arm_origin[n] for n in arm_names}}
+    a_body = np.array(anchor_body, dtype=np.int32)
+    a_local = np.array(anchor_point) - np.array([origin_of[b] for b in anchor_body])
+
+    def node(end):
+        return end[1] if end[0] == "a" else A + end[1]
+
+    rest_nodes = np.concatenate([np.array(anchor_point), soft_rest_all])
+    ei = np.array([node(e[0]) for e in elements], dtype=np.int32)
+    ej = np.array([node(e[1]) for e in elements], dtype=np.int32)
+    rest_len = np.linalg.norm(rest_nodes[ej] - rest_nodes[ei], axis=1)
+    kpe = np.array([e[2] for e in elements])
+    damp = np.array([e[3] for e in elements])
+    tension = np.array([e[4] for e in elements], dtype=bool)
+    kac = np.zeros(len(elements))
+    channel = np.full(len(elements), -1, dtype=np.int32)
+    G = len(soft_rest_all)
+    node_pos = rest_nodes.copy()
+    node_vel = np.zeros_like(node_pos)
+    force = np.zeros_like(node_pos)
+    damp_jac = np.zeros((G, 3, 3))
+    free = np.ones(G, dtype=np.bool_)
+    mass = float(np.mean(np.concatenate(soft_mass)))   # equal masses per body differ little; see SOFT_MASS
+    rest_volumes = [float(_volume(soft_rest_all, f)) for f in soft_faces_list]
+    face_normals = [np.zeros((len(f), 3)) for f in soft_faces_list]
+    faces64 = [np.ascontiguousarray(f - 0, dtype=np.int64) for f in soft_faces_list]
+    rootid = mj.body_rootid.astype(np.int64)
+
+    # ---- the trunk's prescribed motion, interpolated to the step ------------------------------------
+    times = recording.time
+    steps_per_frame = max(1, int(round((times[1] - times[0]) / TIMESTEP))) if len(times) > 1 else 1
+    rec_index = {n: recording.body_names.index(n) for n in names}
+    settle_steps = int(round(SETTLE_S / TIMESTEP))
+    out = {n: np.empty((len(times), c, 3), dtype=np.float32) for n, _, c in soft_offset}
+    arm_pos = np.empty((len(times), len(arm_names), 3))
+    arm_quat = np.empty((len(times), len(arm_names), 4))
+    vol_err = {n: 0.0 for n, _, _ in soft_offset}
+    zeros_ext = np.zeros((G, 3))
+    a_zero = np.zeros(4)
+    r_one = np.ones(4)
+
+    def set_trunk(k: int, frac: float) -> None:
+        for n in names:
+            i = rec_index[n]
+            p0, p1 = recording.body_positions[k, i], recording.body_positions[min(k + 1, len(times) - 1), i]
+            d.mocap_pos[mocap_of[n]] = (1 - frac) * p0 + frac * p1
+        quats = _slerp_frames(recording.body_quaternions, frac, k)
+        for n in names:
+            d.mocap_quat[mocap_of[n]] = quats[rec_index[n]]
+
+    def step() -> None:
+        mujoco.mj_step1(mj, d)
+        anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, rootid, a_body, a_local, node_pos, node_vel, A)
+        force[:] = 0.0
+        damp_jac[:] = 0.0
+        element_forces(node_pos, node_vel, ei, ej, rest_len, kac, kpe, damp, channel, tension, a_zero, r_one,
+                       force, A, damp_jac)
+        soft_pos, soft_vel, soft_force = node_pos[A:], node_vel[A:], force[A:]
+        for b, f in enumerate(faces64):
+            pressure_forces(soft_pos, f, rest_volumes[b], SOFT_KAPPA, soft_force, face_normals[b])
+        anchor_forces_to_bodies(node_pos, force, a_body, d.xipos, d.xfrc_applied, A)
+        d.xfrc_applied[[body_id[n] for n in names]] = 0.0   # one way: nothing pushes the trunk
+        integrate_vertices(soft_pos, soft_vel, soft_force + zeros_ext, damp_jac, free, mass,
+                           SOFT_DRAG_RATE * mass, 0.0, TIMESTEP, False)
+        mujoco.mj_step2(mj, d)
+
+    set_trunk(0, 0.0)
+    mujoco.mj_forward(mj, d)
+    for _ in range(settle_steps):
+        step()
+    for k in range(len(times)):
+        if not (np.isfinite(node_pos).all() and np.isfinite(d.qpos).all()):
+            raise SimulationDiverged(float(times[k]), "the secondary layer", "non-finite positions")
+        for n, start, count in soft_offset:
+            out[n][k] = node_pos[A + start:A + start + count]
+            b = [s[0] for s in soft_offset].index(n)
+            vol_err[n] = max(vol_err[n], abs(_volume(node_pos[A:], soft_faces_list[b]) / rest_volumes[b] - 1.0))
+        arm_pos[k] = d.xpos[arm_ids]
+        arm_quat[k] = d.xquat[arm_ids]
+        for s in range(steps_per_frame):
+            set_trunk(k, s / steps_per_frame)
+            step()
+    meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
+    return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
+                              arm_positions=arm_pos, arm_quaternions=arm_quat, volume_error_max=vol_err)
+
+
+def _volume(points: np.ndarray, faces: np.ndarray) -> float:
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)

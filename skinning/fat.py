@@ -1,0 +1,178 @@
+"""The fat layer and the skin mesh: offset the NURBS skin along its normal, then tessellate.
+
+The paper adds "a small percentage offset to account for the layers between the muscle/bone layer
+and the skin" and leaves non-uniform fat to future work; here the thickness is a constant in mm or a
+percentage of the local radius, scaled by optional named regions (config ``[fat]``).
+
+Mesh layout: ``v_resolution`` rows from pelvis to neck, ``u_resolution`` columns around, plus one
+duplicated seam column (u = 1) so the UVs need no wrap; vertex (row i, column j) has index
+i * (u_resolution + 1) + j. Faces are two triangles per quad, wound outward. UV = (u, v).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from sim import validate as val
+from sim.validate import ConfigError
+
+MODES = ("mm", "percent")
+MAX_THICKNESS_MM = 100.0
+MAX_THICKNESS_PERCENT = 50.0
+#: A skin face whose normal turns more than this from the muscle layer's has folded over
+FOLD_COSINE = 0.0
+
+
+@dataclass(frozen=True)
+class FatRegion:
+    """Thickness multiplier ``scale`` over u in [u0, u1] (wrapping through 0 when u0 > u1), v in [v0, v1]."""
+
+    name: str
+    u: tuple[float, float]
+    v: tuple[float, float]
+    scale: float
+
+
+@dataclass(frozen=True)
+class FatLayer:
+    mode: str = "mm"
+    thickness: float = 12.0
+    blend: float = 0.05
+    regions: tuple[FatRegion, ...] = ()
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "FatLayer":
+        """Validate a ``[fat]`` table; ConfigError names the field, the rule and the value."""
+        val.no_unknown_keys(data, "fat", {"mode", "thickness", "blend", "region"})
+        mode = val.choice(data, "mode", "fat", MODES, "mm")
+        limit = MAX_THICKNESS_MM if mode == "mm" else MAX_THICKNESS_PERCENT
+        thickness = val.number(data, "thickness", "fat", 12.0, lo=0.0, hi=limit)
+        blend = val.number(data, "blend", "fat", 0.05, lo=0.0, hi=0.5)
+        regions = []
+        raw = data.get("region", [])
+        if not isinstance(raw, list):
+            raise ConfigError("fat.region", "be an array of tables ([[fat.region]])", raw)
+        for k, reg in enumerate(raw):
+            prefix = f"fat.region[{k}]"
+            if not isinstance(reg, Mapping):
+                raise ConfigError(prefix, "be a table", reg)
+            val.no_unknown_keys(reg, prefix, {"name", "u", "v", "scale"})
+            u = val.vector(reg, "u", prefix, 2)
+            v = val.vector(reg, "v", prefix, 2)
+            for field, pair in (("u", u), ("v", v)):
+                if not all(0.0 <= x <= 1.0 for x in pair):
+                    raise ConfigError(f"{prefix}.{field}", "lie in [0, 1]", list(pair))
+            if v[0] >= v[1]:
+                raise ConfigError(f"{prefix}.v", "be increasing", list(v))
+            scale = val.number(reg, "scale", prefix, lo=0.0, hi=10.0)
+            regions.append(FatRegion(name=str(reg.get("name", f"region{k}")), u=u, v=v, scale=scale))
+        return cls(mode=mode, thickness=thickness, blend=blend, regions=tuple(regions))
+
+
+def _smooth_window(x: np.ndarray, lo: float, hi: float, blend: float) -> np.ndarray:
+    """1 inside [lo, hi], 0 outside, with smoothstep ramps of width ``blend`` just inside the edges."""
+    if blend <= 0:
+        return ((x >= lo) & (x <= hi)).astype(float)
+
+    def step(t):
+        t = np.clip(t, 0.0, 1.0)
+        return t * t * (3 - 2 * t)
+
+    return step((x - lo) / blend) * step((hi - x) / blend)
+
+
+def thickness_map(layer: FatLayer, u: np.ndarray, v: np.ndarray, radius: np.ndarray | None) -> np.ndarray:
+    """Fat thickness [m] on the (v, u) grid, shape (len(v), len(u)).
+
+    radius (len(v), len(u)) [m] is the distance from the torso's axis, needed in "percent" mode.
+    """
+    uu, vv = np.meshgrid(u, v)
+    if layer.mode == "mm":
+        base = np.full(uu.shape, layer.thickness * 1e-3)
+    else:
+        if radius is None:
+            raise ValueError("percent mode needs the local radius")
+        base = layer.thickness * 1e-2 * radius
+    scale = np.ones_like(uu)
+    for reg in layer.regions:
+        u0, u1 = reg.u
+        if u0 <= u1:
+            wu = _smooth_window(uu, u0, u1, layer.blend)
+        else:  # wraps through the seam at u = 0
+            wu = np.maximum(_smooth_window(uu, u0, 1.0 + layer.blend, layer.blend),
+                            _smooth_window(uu, -layer.blend, u1, layer.blend))
+        w = wu * _smooth_window(vv, reg.v[0], reg.v[1], layer.blend)
+        scale = scale * (1.0 + (reg.scale - 1.0) * w)
+    return base * scale
+
+
+def grid_faces(rows: int, columns: int) -> np.ndarray:
+    """Triangles (2 (rows-1) columns, 3) of a (rows, columns + 1) vertex grid with a duplicated seam.
+
+    Winding is counter-clockwise seen from outside for a surface whose u runs counter-clockwise seen
+    from above and v upward (normal = d/du x d/dv points outward).
+    """
+    stride = columns + 1
+    i, j = np.meshgrid(np.arange(rows - 1), np.arange(columns), indexing="ij")
+    a = (i * stride + j).ravel()
+    b, c, d = a + 1, a + stride + 1, a + stride
+    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+
+
+def grid_uv(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """UVs (rows * (columns + 1), 2) for the seam-duplicated grid: u in [0, 1], v in [0, 1]."""
+    uu, vv = np.meshgrid(np.append(u, 1.0), v)
+    return np.stack([uu.ravel(), vv.ravel()], axis=1)
+
+
+def with_seam(grid: np.ndarray) -> np.ndarray:
+    """(..., rows, columns, k) → (..., rows * (columns + 1), k): repeat column 0 at the end, flatten."""
+    closed = np.concatenate([grid, grid[..., :, :1, :]], axis=-2)
+    return closed.reshape(*closed.shape[:-3], closed.shape[-3] * closed.shape[-2], closed.shape[-1])
+
+
+def offset_surface(points: np.ndarray, normals: np.ndarray, thickness: np.ndarray,
+                   field: str = "fat.thickness", shown: float | None = None) -> np.ndarray:
+    """Skin = muscle layer + thickness × unit normal. points, normals (F, rows, cols, 3); thickness (rows, cols).
+
+    Raises ConfigError when the offset folds the surface (a skin face turned against the layer
+    beneath: the thickness exceeds the local radius of curvature of a concave region).
+    """
+    skin = points + thickness[None, :, :, None] * normals
+    faces = grid_faces(points.shape[1], points.shape[2])
+    for frame in (0, points.shape[0] // 2, points.shape[0] - 1):
+        base_n = _face_normals(with_seam(points[frame][None])[0], faces)
+        skin_n = _face_normals(with_seam(skin[frame][None])[0], faces)
+        cos = np.einsum("fk,fk->f", base_n, skin_n)
+        if np.any(cos < FOLD_COSINE):
+            worst = float(thickness.max() * 1e3)
+            raise ConfigError(field, f"not fold the skin (a {worst:.1f} mm layer turns "
+                                     f"{int((cos < FOLD_COSINE).sum())} faces inside out)",
+                              shown if shown is not None else worst)
+    return skin
+
+
+def _face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    n = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(length > 0, length, 1.0)
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray, rows: int, columns: int) -> np.ndarray:
+    """Area-weighted unit vertex normals (F, V, 3) of seam-duplicated grid meshes (F, V, 3); the seam's
+    two copies share one normal so shading shows no crack."""
+    F = verts.shape[0]
+    a, b, c = verts[:, faces[:, 0]], verts[:, faces[:, 1]], verts[:, faces[:, 2]]
+    fn = np.cross(b - a, c - a)
+    # weld the seam: column `columns` is column 0
+    stride = columns + 1
+    weld = np.arange(rows * stride)
+    seam = np.arange(rows) * stride + columns
+    weld[seam] = seam - columns
+    acc = np.zeros((F, rows * stride, 3))
+    for k in range(3):
+        np.add.at(acc, (slice(None), weld[faces[:, k]]), fn)
+    acc[:, seam] = acc[:, seam - columns]
+    return acc / np.linalg.norm(acc, axis=2, keepdims=True)

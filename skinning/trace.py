@@ -1,0 +1,197 @@
+"""Trace vertices (paper Sec. 8): a grid of points riding on the surfaces beneath the skin.
+
+The grid closes around the torso (columns, the periodic u direction: counter-clockwise seen from
+above, starting at the front midline) and runs from the pelvis to the base of the neck (rows, v).
+Each trace vertex is bound to one triangle of a recorded mesh (the gut, the thorax surface over the
+ribs, sternum and spine, or a secondary soft body) by affine coordinates in the triangle's frame:
+
+    p = a + w1 (b - a) + w2 (c - a) + s n,
+
+with a, b, c the triangle's corners in the current frame and n its unit normal. A point on the
+triangle has s = 0 and w in the triangle; rigid corners (three anchors on one bone) make p a rigid
+point of that bone; soft corners make it a barycentric point of the soft surface. Points beyond every
+surface (the neck above the ribcage) use the nearest triangle with w outside it and s != 0.
+
+Bindings are found by casting horizontal rays outward from the torso's axis at the rest frame (the
+recording's first frame: the end of an exhale) and keeping the outermost hit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.validate import ConfigError
+
+#: Surfaces a trace vertex can ride on, by index in TraceBinding.mesh
+MESH_NAMES = ("gut", "thorax")
+RAY_EPS = 1e-12
+RAY_CHUNK = 256  #: rays tested against all triangles at once (memory: chunk x triangles x 3 floats)
+NECK_HALF_WIDTH = 0.055  #: m, half width of the neck's base above the ribcage
+NECK_HALF_DEPTH = 0.05   #: m
+
+
+@dataclass(frozen=True)
+class TraceGrid:
+    """Where the trace rows and columns are. columns around (u), rows from bottom_y to top_y [m]."""
+
+    columns: int = 48
+    rows: int = 32
+    bottom_y: float = 0.08
+    top_y: float = 0.60
+
+    def __post_init__(self) -> None:
+        if not 8 <= self.columns <= 512:
+            raise ConfigError("trace.columns", "be in [8, 512]", self.columns)
+        if not 4 <= self.rows <= 512:
+            raise ConfigError("trace.rows", "be in [4, 512]", self.rows)
+        if not self.top_y > self.bottom_y:
+            raise ConfigError("trace.top_y", f"be above trace.bottom_y = {self.bottom_y:g}", self.top_y)
+
+    @property
+    def angles(self) -> np.ndarray:
+        """(columns,) [rad] from the front midline towards the body's left."""
+        return 2.0 * np.pi * np.arange(self.columns) / self.columns
+
+    @property
+    def heights(self) -> np.ndarray:
+        """(rows,) [m]."""
+        return np.linspace(self.bottom_y, self.top_y, self.rows)
+
+
+@dataclass(frozen=True)
+class TraceBinding:
+    """Per trace vertex (V = rows x columns, row-major): which mesh and triangle, and where on it.
+
+    mesh (V,) index into MESH_NAMES; corners (V, 3) vertex indices into that mesh; weights (V, 2)
+    affine coordinates w1, w2 along (b - a), (c - a); offset (V,) [m] along the unit normal.
+    """
+
+    grid: TraceGrid
+    mesh: np.ndarray
+    corners: np.ndarray
+    weights: np.ndarray
+    offset: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.mesh.shape[0])
+
+
+def _farthest_hits(origins: np.ndarray, dirs: np.ndarray, tris: np.ndarray):
+    """Möller–Trumbore over all ray/triangle pairs; per ray the hit farthest along it.
+
+    origins, dirs (R, 3); tris (T, 3, 3). Returns t (R,) [m] (nan when nothing is hit), the triangle
+    index (R,) and barycentric (u, v) of the hit (R, 2).
+    """
+    R = origins.shape[0]
+    t_best = np.full(R, np.nan)
+    idx_best = np.full(R, -1, dtype=np.int64)
+    uv_best = np.zeros((R, 2))
+    a, e1, e2 = tris[:, 0], tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    for s in range(0, R, RAY_CHUNK):
+        o, d = origins[s:s + RAY_CHUNK, None, :], dirs[s:s + RAY_CHUNK, None, :]
+        pvec = np.cross(d, e2[None])
+        det = np.einsum("rtk,tk->rt", pvec, e1)
+        ok = np.abs(det) > RAY_EPS
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tvec = o - a[None]
+        u = np.einsum("rtk,rtk->rt", tvec, pvec) * inv
+        qvec = np.cross(tvec, e1[None])
+        v = np.einsum("rtk,rtk->rt", np.broadcast_to(d, qvec.shape), qvec) * inv
+        t = np.einsum("rtk,tk->rt", qvec, e2) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+        t = np.where(hit, t, -np.inf)
+        best = np.argmax(t, axis=1)
+        rows = np.arange(best.shape[0])
+        found = np.isfinite(t[rows, best])
+        t_best[s:s + RAY_CHUNK] = np.where(found, t[rows, best], np.nan)
+        idx_best[s:s + RAY_CHUNK] = np.where(found, best, -1)
+        uv_best[s:s + RAY_CHUNK] = np.stack([u[rows, best], v[rows, best]], axis=1)
+    return t_best, idx_best, uv_best
+
+
+def _affine_coordinates(points: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(w1, w2) and normal offset s of points (V, 3) in triangles (V, 3, 3)."""
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    rel = points - a
+    s = np.einsum("vk,vk->v", rel, n)
+    inplane = rel - s[:, None] * n
+    # solve inplane = w1 e1 + w2 e2 (least squares in the plane: the 2x2 Gram system)
+    g11, g12, g22 = (np.einsum("vk,vk->v", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+    r1, r2 = np.einsum("vk,vk->v", inplane, e1), np.einsum("vk,vk->v", inplane, e2)
+    det = g11 * g22 - g12 * g12
+    w1 = (g22 * r1 - g12 * r2) / det
+    w2 = (g11 * r2 - g12 * r1) / det
+    return np.stack([w1, w2], axis=1), s
+
+
+def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndarray]]) -> TraceBinding:
+    """Bind every trace vertex of ``grid`` to the outermost surface under it.
+
+    meshes: name (in MESH_NAMES) → (rest vertices (N, 3) [m], faces (M, 3), outward winding).
+    """
+    names = [n for n in MESH_NAMES if n in meshes]
+    tris, owner, local_faces = [], [], []
+    for mi, name in enumerate(MESH_NAMES):
+        if name not in meshes:
+            continue
+        verts, faces = meshes[name]
+        tris.append(verts[faces])
+        owner.append(np.full(len(faces), mi))
+        local_faces.append(faces)
+    tris_all = np.concatenate(tris)
+    owner_all = np.concatenate(owner)
+    faces_all = np.concatenate(local_faces)
+    all_verts = np.concatenate([meshes[n][0] for n in names])
+
+    heights, angles = grid.heights, grid.angles
+    # the torso's axis at each height: the middle of the surfaces' front-back extent there
+    axis_z = np.empty(len(heights))
+    for i, y in enumerate(heights):
+        near = all_verts[np.abs(all_verts[:, 1] - y) < 0.03]
+        near = near if len(near) else all_verts
+        axis_z[i] = 0.5 * (near[:, 2].min() + near[:, 2].max())
+    yy, th = np.meshgrid(heights, angles, indexing="ij")
+    origins = np.stack([np.zeros(yy.size), yy.ravel(), np.repeat(axis_z, len(angles))], axis=1)
+    dirs = np.stack([np.sin(th.ravel()), np.zeros(th.size), np.cos(th.ravel())], axis=1)
+    t, tri_idx, uv = _farthest_hits(origins, dirs, tris_all)
+
+    missing = ~np.isfinite(t)
+    targets = origins + np.nan_to_num(t)[:, None] * dirs
+    if missing.any():
+        # above the ribcage: the base of the neck, an ellipse around the spine, bound to the
+        # nearest triangle (its top) by affine coordinates outside it
+        rows_y = origins[missing, 1]
+        neck = np.stack([NECK_HALF_WIDTH * dirs[missing, 0], rows_y,
+                         axis_z.min() + NECK_HALF_DEPTH * dirs[missing, 2]], axis=1)
+        centroids = tris_all.mean(axis=1)
+        nearest = np.argmin(((neck[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+        tri_idx[missing] = nearest
+        targets[missing] = neck
+    weights, offset = _affine_coordinates(targets, tris_all[tri_idx])
+    offset[~missing] = 0.0  # on the surface itself
+    return TraceBinding(grid=grid, mesh=owner_all[tri_idx].astype(np.int8),
+                        corners=faces_all[tri_idx].astype(np.int64), weights=weights, offset=offset)
+
+
+def trace_positions(binding: TraceBinding, frames: dict[str, np.ndarray]) -> np.ndarray:
+    """Trace vertex positions (F, V, 3) [m] from each mesh's vertices per frame (F, N, 3)."""
+    V = binding.count
+    F = next(iter(frames.values())).shape[0]
+    out = np.empty((F, V, 3))
+    for mi, name in enumerate(MESH_NAMES):
+        sel = np.flatnonzero(binding.mesh == mi)
+        if not len(sel):
+            continue
+        verts = np.asarray(frames[name], dtype=np.float64)
+        c = binding.corners[sel]
+        a, b, cc = verts[:, c[:, 0]], verts[:, c[:, 1]], verts[:, c[:, 2]]
+        e1, e2 = b - a, cc - a
+        n = np.cross(e1, e2)
+        n /= np.linalg.norm(n, axis=2, keepdims=True)
+        w = binding.weights[sel]
+        out[:, sel] = a + w[None, :, 0:1] * e1 + w[None, :, 1:2] * e2 + binding.offset[sel][None, :, None] * n
+    return out
