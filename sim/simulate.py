@@ -319,7 +319,8 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         body_names=tuple(model.body_names[1:]), body_positions=body_pos, body_quaternions=body_quat,
         landmark_names=model.landmark_names, landmarks=marks,
         activation=chan_a[frame_steps], contraction=chan_r[frame_steps],
-        meta={"style": style.to_mapping(), "warmup_s": warmup, "timestep": dt, "seconds": seconds,
+        meta={"style": style.to_mapping(), "anatomy": model.config, "warmup_s": warmup, "timestep": dt,
+              "seconds": seconds,
               "steps": n_total, "gut_rest_volume_l": model.gut_rest_volume * 1e3,
               "integrator": "explicit_euler" if explicit_euler else "semi_implicit_euler"},
         timing={"loop_wall_seconds": wall})

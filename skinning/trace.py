@@ -24,11 +24,12 @@ import numpy as np
 from sim.validate import ConfigError
 
 #: Surfaces a trace vertex can ride on, by index in TraceBinding.mesh
-MESH_NAMES = ("gut", "thorax")
+MESH_NAMES = ("gut", "thorax", "pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 RAY_EPS = 1e-12
 RAY_CHUNK = 256  #: rays tested against all triangles at once (memory: chunk x triangles x 3 floats)
 NECK_HALF_WIDTH = 0.055  #: m, half width of the neck's base above the ribcage
 NECK_HALF_DEPTH = 0.05   #: m
+ENVELOPE_PASSES = 12      #: smoothing passes of the skin's bridging envelope (each a 1-2-1 filter)
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,11 @@ class TraceGrid:
     rows: int = 32
     bottom_y: float = 0.08
     top_y: float = 0.60
+    #: rows above this height [m] cast their rays from the axis at this height, tilted upward (up to
+    #: top_elevation_deg at the top row), so the grid wraps over the shoulders to the neck's base
+    #: instead of meeting the top of the shoulders edge-on
+    shoulder_y: float = 0.40
+    top_elevation_deg: float = 75.0
 
     def __post_init__(self) -> None:
         if not 8 <= self.columns <= 512:
@@ -47,6 +53,11 @@ class TraceGrid:
             raise ConfigError("trace.rows", "be in [4, 512]", self.rows)
         if not self.top_y > self.bottom_y:
             raise ConfigError("trace.top_y", f"be above trace.bottom_y = {self.bottom_y:g}", self.top_y)
+        if not self.bottom_y < self.shoulder_y <= self.top_y:
+            raise ConfigError("trace.shoulder_y", f"lie in (bottom_y, top_y] = ({self.bottom_y:g}, "
+                                                  f"{self.top_y:g}]", self.shoulder_y)
+        if not 0.0 <= self.top_elevation_deg < 90.0:
+            raise ConfigError("trace.top_elevation_deg", "be in [0, 90)", self.top_elevation_deg)
 
     @property
     def angles(self) -> np.ndarray:
@@ -55,8 +66,15 @@ class TraceGrid:
 
     @property
     def heights(self) -> np.ndarray:
-        """(rows,) [m]."""
-        return np.linspace(self.bottom_y, self.top_y, self.rows)
+        """(rows,) [m]: the height of each row's ray origin (shoulder_y for the tilted rows)."""
+        return np.minimum(np.linspace(self.bottom_y, self.top_y, self.rows), self.shoulder_y)
+
+    @property
+    def elevations(self) -> np.ndarray:
+        """(rows,) [rad]: 0 for horizontal rows, rising to top_elevation_deg over the shoulder rows."""
+        y = np.linspace(self.bottom_y, self.top_y, self.rows)
+        span = max(self.top_y - self.shoulder_y, 1e-12)
+        return np.radians(self.top_elevation_deg) * np.clip((y - self.shoulder_y) / span, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -147,7 +165,7 @@ def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndar
     faces_all = np.concatenate(local_faces)
     all_verts = np.concatenate([meshes[n][0] for n in names])
 
-    heights, angles = grid.heights, grid.angles
+    heights, angles, elevations = grid.heights, grid.angles, grid.elevations
     # the torso's axis at each height: the middle of the surfaces' front-back extent there
     axis_z = np.empty(len(heights))
     for i, y in enumerate(heights):
@@ -155,24 +173,36 @@ def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndar
         near = near if len(near) else all_verts
         axis_z[i] = 0.5 * (near[:, 2].min() + near[:, 2].max())
     yy, th = np.meshgrid(heights, angles, indexing="ij")
+    el = np.repeat(elevations, len(angles))
     origins = np.stack([np.zeros(yy.size), yy.ravel(), np.repeat(axis_z, len(angles))], axis=1)
-    dirs = np.stack([np.sin(th.ravel()), np.zeros(th.size), np.cos(th.ravel())], axis=1)
+    dirs = np.stack([np.sin(th.ravel()) * np.cos(el), np.sin(el), np.cos(th.ravel()) * np.cos(el)], axis=1)
     t, tri_idx, uv = _farthest_hits(origins, dirs, tris_all)
 
-    missing = ~np.isfinite(t)
-    targets = origins + np.nan_to_num(t)[:, None] * dirs
-    if missing.any():
-        # above the ribcage: the base of the neck, an ellipse around the spine, bound to the
-        # nearest triangle (its top) by affine coordinates outside it
-        rows_y = origins[missing, 1]
-        neck = np.stack([NECK_HALF_WIDTH * dirs[missing, 0], rows_y,
-                         axis_z.min() + NECK_HALF_DEPTH * dirs[missing, 2]], axis=1)
+    # The neck is no mesh: an elliptic cylinder around the axis. Where a ray meets it beyond every
+    # surface (above the ribcage and over the shoulders' inner slope) the skin follows the neck,
+    # bound to the nearest triangle by affine coordinates outside it.
+    neck_reach = 1.0 / np.sqrt((dirs[:, 0] / NECK_HALF_WIDTH) ** 2 + (dirs[:, 2] / NECK_HALF_DEPTH) ** 2)
+    hit = np.isfinite(t)
+    reach = np.maximum(np.where(hit, t, -np.inf), neck_reach)
+    # Skin bridges hollows instead of dipping into them (under the shoulders, between the pectorals
+    # and the ribs): the reach is raised to a smoothed upper envelope of itself, never lowered.
+    grid_reach = reach.reshape(len(heights), len(angles))
+    envelope = grid_reach.copy()
+    for _ in range(ENVELOPE_PASSES):
+        padded = np.concatenate([envelope[:1], envelope, envelope[-1:]], axis=0)
+        along_v = 0.25 * padded[:-2] + 0.5 * padded[1:-1] + 0.25 * padded[2:]
+        along_u = 0.25 * np.roll(along_v, 1, axis=1) + 0.5 * along_v + 0.25 * np.roll(along_v, -1, axis=1)
+        envelope = np.maximum(grid_reach, along_u)
+    reach = envelope.ravel()
+    targets = origins + reach[:, None] * dirs
+    on_surface = hit & (np.abs(reach - np.nan_to_num(t)) < 1e-12)
+    # off-surface points ride the triangle their ray hit, or else the nearest one
+    free = ~hit
+    if free.any():
         centroids = tris_all.mean(axis=1)
-        nearest = np.argmin(((neck[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
-        tri_idx[missing] = nearest
-        targets[missing] = neck
+        tri_idx[free] = np.argmin(((targets[free][:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
     weights, offset = _affine_coordinates(targets, tris_all[tri_idx])
-    offset[~missing] = 0.0  # on the surface itself
+    offset[on_surface] = 0.0  # exactly on the surface
     return TraceBinding(grid=grid, mesh=owner_all[tri_idx].astype(np.int8),
                         corners=faces_all[tri_idx].astype(np.int64), weights=weights, offset=offset)
 

@@ -1,0 +1,120 @@
+"""A compact blend-shape basis for a breath loop's offsets.
+
+Blend shapes add weighted offsets to the rest shape, so the basis is a PCA of the offsets WITHOUT
+subtracting their mean: reconstruction = weights @ basis, and a zero offset (the loop's frame 0,
+the rest shape) has zero weights and reconstructs to exactly zero. The offsets (n, V, 3) are
+flattened to an (n, 3V) matrix X; its right singular vectors are the basis and the weights are the
+projections X @ basis^T, the least-squares weights for an orthonormal basis.
+
+Units: offsets, basis times weights and errors in metres [m]. The basis vectors are unit length
+(dimensionless); the weights carry the metres. Shapes: n frames, V vertices, K basis vectors.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim.validate import ConfigError
+
+#: [m] Default bound on the largest per-vertex reconstruction error: 0.1 mm is below what a
+#: viewer sees on a torso a metre or two away, and well above float32 export rounding (~1e-8 m).
+DEFAULT_MAX_ERROR_M = 1e-4
+
+
+def _offsets_array(offsets: np.ndarray) -> np.ndarray:
+    offsets = np.asarray(offsets, dtype=np.float64)
+    if offsets.ndim != 3 or offsets.shape[2] != 3 or offsets.shape[0] < 1 or offsets.shape[1] < 1:
+        raise ConfigError("offsets", "have shape (n, V, 3) with n, V >= 1", offsets.shape)
+    if not np.all(np.isfinite(offsets)):
+        raise ConfigError("offsets", "be finite", float(offsets[~np.isfinite(offsets)][0]))
+    return offsets
+
+
+def _canonical_signs(right_vectors: np.ndarray) -> np.ndarray:
+    """Flip each row so its largest-magnitude component is positive (the first one on a tie).
+
+    Singular vectors are defined up to sign; fixing it makes the same input give the same bytes,
+    and the input -X give the same basis with negated weights.
+    """
+    largest = np.argmax(np.abs(right_vectors), axis=1)
+    signs = np.sign(right_vectors[np.arange(right_vectors.shape[0]), largest])
+    signs[signs == 0.0] = 1.0  # an all-zero row (cannot come out of the SVD) keeps its sign
+    return right_vectors * signs[:, None]
+
+
+def _largest_vertex_error(residual: np.ndarray) -> float:
+    """max over frames and vertices of the Euclidean norm of residual (n, 3V) [m]."""
+    per_vertex = residual.reshape(residual.shape[0], -1, 3)
+    return float(np.sqrt(np.max(np.sum(per_vertex * per_vertex, axis=2))))
+
+
+def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: int | None = None
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Uncentred PCA basis of ``offsets`` (n, V, 3) [m].
+
+    With ``k`` None, K is the smallest count (>= 1) whose largest per-vertex reconstruction error,
+    the Euclidean norm over all frames and vertices, is <= ``max_error_m`` [m]; K <= min(n, 3V), and
+    K = min(n, 3V) reproduces the offsets to rounding. With ``k`` given, K = k and ``max_error_m``
+    is not used for the choice.
+
+    Returns ``(basis, weights, max_error_m_achieved)``: basis (K, V, 3) orthonormal rows (as
+    flattened 3V vectors) ordered by decreasing singular value, each signed so its largest-magnitude
+    component is positive; weights (n, K) [m]; and the achieved largest per-vertex error [m] of
+    :func:`reconstruct` (basis, weights) against the offsets. A bound below floating-point rounding
+    cannot be met; then K = min(n, 3V) and the achieved error shows by how much it was missed.
+
+    Raises ConfigError when max_error_m is not a positive finite number or k is not an integer in
+    [1, min(n, 3V)] (n for any real mesh, where 3V > n).
+    """
+    offsets = _offsets_array(offsets)
+    if (isinstance(max_error_m, bool) or not isinstance(max_error_m, (int, float, np.floating))
+            or not math.isfinite(float(max_error_m))):
+        raise ConfigError("max_error_m", "be a finite number", max_error_m)
+    if max_error_m <= 0.0:
+        raise ConfigError("max_error_m", "be positive", max_error_m)
+    frame_count, vertex_count, _ = offsets.shape
+    rank_limit = min(frame_count, 3 * vertex_count)
+    if k is not None:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ConfigError("k", "be an integer", k)
+        if not 1 <= k <= rank_limit:
+            raise ConfigError("k", f"be in [1, {rank_limit}]", k)
+
+    matrix = offsets.reshape(frame_count, 3 * vertex_count)
+    _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
+    right_vectors = _canonical_signs(right_vectors[:rank_limit])
+    # Projections rather than U S: a zero frame gets exactly zero weights, and the weights are the
+    # least-squares ones for the (orthonormal) basis as rounded.
+    all_weights = matrix @ right_vectors.T
+
+    if k is None:
+        # Peel one component at a time off the residual; the per-vertex maximum need not fall
+        # monotonically with K, so scan upward and stop at the first K within the bound.
+        residual = matrix.copy()
+        count = rank_limit
+        for j in range(rank_limit):
+            residual -= np.outer(all_weights[:, j], right_vectors[j])
+            if _largest_vertex_error(residual) <= max_error_m:
+                count = j + 1
+                break
+    else:
+        count = int(k)
+
+    basis = np.ascontiguousarray(right_vectors[:count].reshape(count, vertex_count, 3))
+    weights = np.ascontiguousarray(all_weights[:, :count])
+    achieved = _largest_vertex_error((offsets - reconstruct(basis, weights)).reshape(frame_count, -1))
+    return basis, weights, achieved
+
+
+def reconstruct(basis: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Offsets (n, V, 3) [m] = weights (n, K) [m] @ basis (K, V, 3)."""
+    basis = np.asarray(basis, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    if basis.ndim != 3 or basis.shape[2] != 3:
+        raise ConfigError("basis", "have shape (K, V, 3)", basis.shape)
+    if weights.ndim != 2 or weights.shape[1] != basis.shape[0]:
+        raise ConfigError("weights", f"have shape (n, {basis.shape[0]})", weights.shape)
+    count, vertex_count, _ = basis.shape
+    flat = weights @ basis.reshape(count, 3 * vertex_count)
+    return flat.reshape(weights.shape[0], vertex_count, 3)

@@ -1,0 +1,115 @@
+"""The skin stage's values: SkinFrames (the skin over a whole recording) and BreathClip (one loop).
+
+Both are frozen dataclasses of numpy arrays saved as deterministic .npz files (no pickles; the same
+data gives the same bytes). Units: metres, seconds.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from sim.recording import write_npz
+
+SKIN_FORMAT = "tidal.skin/1"
+CLIP_FORMAT = "tidal.clip/1"
+
+
+def _save(obj, path: str | Path, fmt: str) -> None:
+    arrays = {"format": np.array(fmt)}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if isinstance(value, dict):
+            arrays[f.name + "_json"] = np.array(json.dumps(value, sort_keys=True))
+        elif isinstance(value, (int, float)):
+            arrays[f.name] = np.array(value)
+        else:
+            arrays[f.name] = np.ascontiguousarray(value)
+    write_npz(path, arrays)
+
+
+def _load(cls, path: str | Path, fmt: str):
+    with np.load(path, allow_pickle=False) as data:
+        found = str(data["format"]) if "format" in data else None
+        if found != fmt:
+            raise ValueError(f"{Path(path).name} format must be {fmt!r}, got {found!r}")
+        kwargs = {}
+        for f in fields(cls):
+            if f.name + "_json" in data:
+                kwargs[f.name] = json.loads(str(data[f.name + "_json"]))
+            elif f.name in data:
+                value = data[f.name]
+                kwargs[f.name] = value.item() if value.ndim == 0 else value
+            else:
+                raise ValueError(f"{Path(path).name} must hold the array {f.name!r}, got none")
+    return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class SkinFrames:
+    """The tessellated skin over a recording at the output rate.
+
+    time (F,) [s]; frames (F, V, 3) [m]; normals (F, V, 3) unit; faces (M, 3) int32, outward;
+    uv (V, 2) in [0, 1] (u around from the front midline, v from pelvis to neck); rows, columns:
+    the grid (V = rows x (columns + 1), the seam column duplicated); meta: style, fps, source.
+    """
+
+    time: np.ndarray
+    frames: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    rows: int
+    columns: int
+    meta: dict
+
+    def save_npz(self, path: str | Path) -> None:
+        _save(self, path, SKIN_FORMAT)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "SkinFrames":
+        return _load(cls, path, SKIN_FORMAT)
+
+
+@dataclass(frozen=True)
+class BreathClip:
+    """One looping breath as offsets from the relaxed end-of-exhale shape (the bind shape).
+
+    rest_points (V, 3) [m]; faces (M, 3); uv (V, 2); rest_normals (V, 3);
+    offsets (F, V, 3) [m] in the rest frame (frame 0 is zero; frame F would equal frame 0);
+    normal_offsets (F, V, 3): per-frame unit normal minus rest normal;
+    tangent_frames (V, 3, 3): rows (tangent, bitangent, normal) at rest;
+    tangent_offsets (F, V, 3) [m]: offsets along those rows (for vertex textures after skinning);
+    basis (K, V, 3) [m] and weights (F, K): offsets ≈ weights @ basis within basis_max_error_m;
+    lung_volume_l (F,); fps; period_s; loop_seam_mm; meta: style, rows, columns, source, skin config.
+    """
+
+    rest_points: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    rest_normals: np.ndarray
+    offsets: np.ndarray
+    normal_offsets: np.ndarray
+    tangent_frames: np.ndarray
+    tangent_offsets: np.ndarray
+    basis: np.ndarray
+    weights: np.ndarray
+    basis_max_error_m: float
+    lung_volume_l: np.ndarray
+    fps: float
+    period_s: float
+    loop_seam_mm: float
+    meta: dict
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.offsets.shape[0])
+
+    def save_npz(self, path: str | Path) -> None:
+        _save(self, path, CLIP_FORMAT)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "BreathClip":
+        return _load(cls, path, CLIP_FORMAT)

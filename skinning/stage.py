@@ -1,0 +1,221 @@
+"""The skin stage: a torso Recording → the skin over it (SkinFrames) and one looping breath (BreathClip).
+
+Steps (paper Sec. 8 and "characters on the run", Sec. 11):
+1. the secondary layer (shoulders, arms, pectorals) is simulated one way over the recording;
+2. trace vertices are bound at the recording's first frame (the end of an exhale) to the outermost
+   surface beneath them and followed through every output frame;
+3. one NURBS surface per frame (degree 3, periodic around the torso, clamped at pelvis and neck) is
+   fitted by a single precomputed least-squares operator applied to all frames at once;
+4. the fat layer offsets it along the normal; the result is tessellated with UVs and normals;
+5. the last whole breath, from end of exhale to end of exhale, is resampled to a whole number of
+   frames so it loops; offsets are taken from its first frame, in the rest frame and in each
+   vertex's tangent frame, and compressed into a few PCA shapes with per-frame weights.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from sim import validate as val
+from sim.anatomy import AnatomyConfig, build_torso
+from sim.control import BreathStyle
+from sim.recording import Recording
+from sim.secondary import simulate_secondary
+from sim.validate import ConfigError
+
+from .basis import pca_basis
+from .clip import BreathClip, SkinFrames
+from .fat import FatLayer, grid_faces, grid_uv, offset_surface, thickness_map, with_seam
+from .nurbs import SurfaceFitter, SurfaceLayout, normals as surface_normals
+from .offsets import make_loop
+from .trace import TraceBinding, TraceGrid, bind_trace_grid, trace_positions
+
+#: Skin landmarks: name → (u, rest height y [m]); u = 0 front midline, 0.25 left side, 0.5 back.
+LANDMARKS = {
+    "upper_chest": (0.0, 0.47),      # over the sternum at the second rib (De Groote 1997)
+    "lower_chest": (0.0, 0.33),      # over the xiphoid
+    "abdomen": (0.0, 0.13),          # the navel's level
+    "side_chest": (0.25, 0.36),
+    "back": (0.5, 0.35),
+    "shoulder": (0.15, 0.58),
+}
+
+
+@dataclass(frozen=True)
+class SkinConfig:
+    """A validated skin config (configs/skin.toml)."""
+
+    trace: TraceGrid = field(default_factory=TraceGrid)
+    control_columns: int = 24
+    control_rows: int = 16
+    fat: FatLayer = field(default_factory=FatLayer)
+    u_resolution: int = 64
+    v_resolution: int = 40
+    fps: float = 30.0
+    max_basis_error_mm: float = 0.1
+    source: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "SkinConfig":
+        val.no_unknown_keys(data, "", {"trace", "nurbs", "fat", "mesh", "offsets"})
+        tr = val.sub_table(data, "trace", "", required=False)
+        val.no_unknown_keys(tr, "trace", {"columns", "rows", "bottom_y", "top_y", "shoulder_y", "top_elevation_deg"})
+        trace = TraceGrid(columns=val.integer(tr, "columns", "trace", 48, lo=8, hi=512),
+                          rows=val.integer(tr, "rows", "trace", 32, lo=4, hi=512),
+                          bottom_y=val.number(tr, "bottom_y", "trace", 0.08, lo=0.0, hi=2.0),
+                          top_y=val.number(tr, "top_y", "trace", 0.60, lo=0.0, hi=2.0),
+                          shoulder_y=val.number(tr, "shoulder_y", "trace", 0.40, lo=0.0, hi=2.0),
+                          top_elevation_deg=val.number(tr, "top_elevation_deg", "trace", 75.0, lo=0.0, hi=89.0))
+        nu = val.sub_table(data, "nurbs", "", required=False)
+        val.no_unknown_keys(nu, "nurbs", {"control_columns", "control_rows"})
+        cu = val.integer(nu, "control_columns", "nurbs", 24, lo=4, hi=trace.columns - 1)
+        cv = val.integer(nu, "control_rows", "nurbs", 16, lo=4, hi=trace.rows)
+        fat = FatLayer.from_mapping(val.sub_table(data, "fat", "", required=False))
+        me = val.sub_table(data, "mesh", "", required=False)
+        val.no_unknown_keys(me, "mesh", {"u_resolution", "v_resolution"})
+        ur = val.integer(me, "u_resolution", "mesh", 64, lo=3, hi=1024)
+        vr = val.integer(me, "v_resolution", "mesh", 40, lo=2, hi=1024)
+        of = val.sub_table(data, "offsets", "", required=False)
+        val.no_unknown_keys(of, "offsets", {"fps", "max_basis_error_mm"})
+        fps = val.number(of, "fps", "offsets", 30.0, lo=1.0, hi=240.0)
+        err = val.number(of, "max_basis_error_mm", "offsets", 0.1, lo=0.0, lo_open=True, hi=10.0)
+        return cls(trace=trace, control_columns=cu, control_rows=cv, fat=fat, u_resolution=ur, v_resolution=vr,
+                   fps=fps, max_basis_error_mm=err, source=_plain(data))
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(x) for k, x in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(x) for x in obj]
+    return obj
+
+
+@dataclass(frozen=True)
+class SkinResult:
+    skin: SkinFrames
+    clip: BreathClip
+    rest_control_net: np.ndarray   #: (ctrl_v, ctrl_u, 3) [m] the rest frame's NURBS (before the fat)
+    layout: SurfaceLayout
+    binding: TraceBinding
+    metrics: dict
+
+
+def _resample_linear(frames: np.ndarray, times: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Linear interpolation in time of (F, ...) frames; exact sub-sampling when query ⊂ times."""
+    idx = np.clip(np.searchsorted(times, query, side="right") - 1, 0, len(times) - 2)
+    frac = (query - times[idx]) / (times[idx + 1] - times[idx])
+    frac = np.where(np.abs(frac) < 1e-9, 0.0, frac)
+    shape = (-1,) + (1,) * (frames.ndim - 1)
+    a, b = frames[idx].astype(np.float64), frames[idx + 1].astype(np.float64)
+    return a + frac.reshape(shape) * (b - a)
+
+
+def check_recording(recording: Recording) -> tuple[BreathStyle, AnatomyConfig]:
+    """The style and anatomy a recording was made with; ConfigError when it cannot be skinned."""
+    meta = recording.meta
+    for key in ("style", "anatomy"):
+        if key not in meta:
+            raise ConfigError("--recording", f"hold meta.{key} (made by this version's tidal simulate)",
+                              "missing")
+    style = BreathStyle.from_mapping(meta["style"])
+    if recording.frame_count < 4 or recording.time[-1] - recording.time[0] < style.period_s:
+        raise ConfigError("--recording", f"cover at least one whole breath ({style.period_s:g} s)",
+                          f"{recording.time[-1] - recording.time[0]:.2f} s")
+    return style, AnatomyConfig.from_mapping(meta["anatomy"])
+
+
+def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
+    """Run the skin stage on a recording (see module docstring)."""
+    style, anatomy = check_recording(recording)
+    model = build_torso(anatomy)
+    secondary = simulate_secondary(model, recording)
+
+    # ---- 2. trace vertices at the output frames --------------------------------------------------
+    t_rec = recording.time
+    t_out = np.arange(0.0, t_rec[-1] - t_rec[0] + 1e-9, 1.0 / cfg.fps) + t_rec[0]
+    mesh_frames = {"gut": recording.gut_vertices, "thorax": recording.thorax_vertices}
+    mesh_faces = {"gut": recording.gut_faces, "thorax": recording.thorax_faces}
+    for name, (verts, faces) in secondary.meshes.items():
+        mesh_frames[name], mesh_faces[name] = verts, faces
+    rest = {n: (np.asarray(mesh_frames[n][0], dtype=np.float64), mesh_faces[n]) for n in mesh_frames}
+    binding = bind_trace_grid(cfg.trace, rest)
+    out_frames = {n: _resample_linear(v, t_rec, t_out) for n, v in mesh_frames.items()}
+    trace = trace_positions(binding, out_frames).reshape(len(t_out), cfg.trace.rows, cfg.trace.columns, 3)
+
+    # ---- 3. NURBS per frame, one operator for all ----------------------------------------------------
+    layout = SurfaceLayout.for_grid(trace[0], cfg.control_columns, cfg.control_rows)
+    fitter = SurfaceFitter(layout)
+    ctrl = fitter.fit(trace)
+    u = np.arange(cfg.u_resolution) / cfg.u_resolution
+    v = np.linspace(0.0, 1.0, cfg.v_resolution)
+    points, du, dv = fitter.sampler(u, v, max_order=1).evaluate_with_derivatives(ctrl)
+    normal = surface_normals(du, dv)
+
+    # ---- 4. fat layer and mesh ------------------------------------------------------------------------
+    centre = points[0].mean(axis=1, keepdims=True)              # (rows, 1, 3) row centres at rest
+    radius = np.linalg.norm((points[0] - centre)[..., [0, 2]], axis=-1)
+    thickness = thickness_map(cfg.fat, u, v, radius)
+    skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness)
+    verts = with_seam(skin_grid)
+    normals_flat = with_seam(normal)
+    du_flat = with_seam(du)
+    faces = grid_faces(cfg.v_resolution, cfg.u_resolution)
+    uv = grid_uv(u, v)
+
+    # ---- 5. the loop, offsets and basis ------------------------------------------------------------------
+    lung = np.interp(t_out, t_rec, recording.lung_volume_l)
+    loop = make_loop(verts, normals_flat, du_flat, t_out, lung, style.period_s, cfg.fps)
+    basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
+
+    meta = {"style": style.to_mapping(), "rows": cfg.v_resolution, "columns": cfg.u_resolution,
+            "skin_config": cfg.source, "t_start_s": loop.t_start,
+            "secondary_volume_error_max": secondary.volume_error_max}
+    skin = SkinFrames(time=t_out, frames=verts.astype(np.float32), normals=normals_flat.astype(np.float32),
+                      faces=faces, uv=uv, rows=cfg.v_resolution, columns=cfg.u_resolution,
+                      meta={"style": style.name, "fps": cfg.fps, "rows": cfg.v_resolution,
+                            "columns": cfg.u_resolution})
+    clip = BreathClip(rest_points=np.asarray(loop.rest_points), faces=faces, uv=uv,
+                      rest_normals=np.asarray(loop.rest_normals), offsets=np.asarray(loop.offsets),
+                      normal_offsets=np.asarray(loop.normal_offsets), tangent_frames=np.asarray(loop.tangent_frames),
+                      tangent_offsets=np.asarray(loop.tangent_offsets), basis=basis, weights=weights,
+                      basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(loop.lung_volume_l),
+                      fps=float(cfg.fps), period_s=float(style.period_s), loop_seam_mm=float(loop.seam_mm),
+                      meta=meta)
+    rest_ctrl = fitter.fit(trace[:1])[0]
+    return SkinResult(skin=skin, clip=clip, rest_control_net=rest_ctrl, layout=layout, binding=binding,
+                      metrics=skin_metrics(clip))
+
+
+def landmark_vertices(clip: BreathClip) -> dict[str, int]:
+    """Skin vertex nearest each LANDMARKS entry (u on the grid, height y at rest)."""
+    out = {}
+    for name, (u, y) in LANDMARKS.items():
+        du = np.abs(((clip.uv[:, 0] - u) + 0.5) % 1.0 - 0.5)
+        column = du <= du.min() + 1e-12
+        cand = np.flatnonzero(column)
+        out[name] = int(cand[np.argmin(np.abs(clip.rest_points[cand, 1] - y))])
+    return out
+
+
+def skin_metrics(clip: BreathClip) -> dict:
+    """Peak-to-peak motion of every landmark over the loop [mm], along its main direction, and the
+    abdomen's outward motion against lung volume."""
+    marks = landmark_vertices(clip)
+    out: dict[str, Any] = {"frames": clip.frame_count, "vertices": int(clip.rest_points.shape[0]),
+                           "basis_shapes": int(clip.basis.shape[0]),
+                           "basis_max_error_mm": clip.basis_max_error_m * 1e3, "loop_seam_mm": clip.loop_seam_mm}
+    for name, k in marks.items():
+        d = clip.offsets[:, k]
+        centred = d - d.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        out[f"{name}_motion_mm"] = float(np.ptp(centred @ vt[0]) * 1e3)
+    belly = marks["abdomen"]
+    outward = clip.offsets[:, belly] @ clip.rest_normals[belly]
+    out["abdomen_outward_mm"] = float(np.ptp(outward) * 1e3)
+    out["abdomen_outward_lung_correlation"] = (float(np.corrcoef(outward, clip.lung_volume_l)[0, 1])
+                                               if np.ptp(outward) > 0 else float("nan"))
+    out["max_offset_mm"] = float(np.linalg.norm(clip.offsets, axis=2).max() * 1e3)
+    return out
