@@ -1,4 +1,4 @@
-"""Speed benchmark of the coupled simulation (``make bench``), on one CPU core.
+"""Speed benchmark of the coupled simulation and the skin stage (``make bench``), on one CPU core.
 
 Everything runs on the default anatomy (``configs/anatomy/adult.toml``) with the ``casual`` breath
 style. The process is pinned to the first CPU it may use and numba/OpenMP/BLAS get one thread, so the
@@ -33,6 +33,15 @@ muscle_kernel_us_numba, muscle_kernel_us_numpy, muscle_kernel_speedup_vs_numpy
     that both give the same node forces (to 1e-9, relative to the largest force) before reporting.
 elements, anchors, gut_vertices, timestep_s
     The size of the model and its fixed step, to compare runs of different anatomies.
+skin_fit_batched_s, skin_fit_geomdl_per_frame_s, skin_fit_speedup_vs_geomdl
+    The skin's NURBS least-squares fit for a 10 s clip at 30 fps (300 frames of 48 x 32 trace
+    vertices, 24 x 16 control points): one precomputed operator applied to all frames, against a
+    per-frame fit assembled from geomdl's basis functions (``skinning.nurbs.geomdl_reference_fit``);
+    same data, parameters and knots, best of 2. ``skin_fit_speedup_vs_cached_solve`` is a stricter
+    baseline: a per-frame solve with the normal matrix built once. Target: 500.
+skin_stage_s, skin_stage_frames, skin_vertices
+    The whole skin stage (secondary layer, trace, fit, fat, loop, basis) on a 30 s casual recording
+    at 30 fps.
 
 Every micro-timing is the best (minimum) of 5 repetitions, measured with ``time.perf_counter``.
 Values are printed with 4 significant digits.
@@ -247,8 +256,34 @@ def main() -> None:
         ("gut_vertices", str(model.gut_vertex_count)),
         ("timestep_s", fmt(model.timestep)),
     ]
+    lines += skin_lines(model, style)
     for name, value in lines:
         print(f"{name}: {value}")
+
+
+def skin_lines(model, style) -> list[tuple[str, str]]:
+    """The skin stage: the batched NURBS fit against geomdl-based per-frame fitting (same data, a
+    10 s clip at 30 fps), and the whole stage on a 30 s casual recording."""
+    from pipeline.config import load_skin_config
+    from skinning.nurbs import benchmark_fit
+    from skinning.stage import make_skin
+
+    fit = benchmark_fit(frames=300, repeats=2)
+    recording = simulate(model, style, seconds=30.0, fps=30.0)
+    cfg = load_skin_config()
+    started = time.perf_counter()
+    result = make_skin(recording, cfg)
+    stage_s = time.perf_counter() - started
+    return [
+        ("skin_fit_batched_s", fmt(fit["skin_fit_batched_s"])),
+        ("skin_fit_geomdl_per_frame_s", fmt(fit["skin_fit_geomdl_per_frame_s"])),
+        ("skin_fit_speedup_vs_geomdl", fmt(fit["skin_fit_speedup_vs_geomdl"])),
+        ("skin_fit_speedup_vs_cached_solve", fmt(fit["skin_fit_speedup_vs_cached_solve"])),
+        ("skin_fit_speedup_target", "500"),
+        ("skin_stage_s", fmt(stage_s)),
+        ("skin_stage_frames", str(result.skin.frames.shape[0])),
+        ("skin_vertices", str(result.skin.frames.shape[1])),
+    ]
 
 
 if __name__ == "__main__":

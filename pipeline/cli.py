@@ -113,6 +113,21 @@ def build_parser() -> argparse.ArgumentParser:
                                "uses --seconds, --anatomy and --set only)")
     simulate.set_defaults(handler=_cmd_simulate)
 
+    skin = commands.add_parser("skin", help="turn a recording into a skin and a looping breath clip",
+                               description="Skin a torso recording: secondary layer, NURBS skin with fat, "
+                                           "looping pose-independent offsets. Writes skin.npz, clip.npz, "
+                                           "skin_change.png, skin_rest_nurbs.json and skin_metrics.json.")
+    skin.add_argument("--recording", required=True, metavar="FILE.npz", help="a recording.npz of tidal simulate")
+    skin.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the recording's)")
+    skin.add_argument("--fps", type=float, default=None, metavar="N",
+                      help="frame rate of the skin and the clip (default 30, from the skin config)")
+    skin.add_argument("--skin-config", default=None, metavar="FILE.toml",
+                      help="skin config (default: the shipped skin.toml)")
+    skin.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                      help="override a skin config value (fat.thickness=6, mesh.u_resolution=96); repeatable")
+    skin.add_argument("--quiet", action="store_true", help="print nothing on success")
+    skin.set_defaults(handler=_cmd_skin)
+
     styles = commands.add_parser("styles", help="list the breath-style presets and their values")
     styles.set_defaults(handler=_cmd_styles)
     return parser
@@ -228,6 +243,61 @@ def _run_impact(args: argparse.Namespace, seconds: float, anatomy_sets: list[str
 
 #: test scenarios of ``tidal simulate --scenario``, by name
 _SCENARIOS: dict[str, Callable[[argparse.Namespace, float, list[str]], int]] = {"impact": _run_impact}
+
+
+SKIN_FILE, CLIP_FILE, SKIN_PLOT_FILE = "skin.npz", "clip.npz", "skin_change.png"
+SKIN_NURBS_FILE, SKIN_METRICS_FILE = "skin_rest_nurbs.json", "skin_metrics.json"
+
+
+def _cmd_skin(args: argparse.Namespace) -> int:
+    for item in args.sets:
+        config.parse_override(item)
+    sets = list(args.sets)
+    if args.fps is not None:
+        sets.append(f"offsets.fps={_positive('--fps', args.fps)!r}")
+    skin_cfg = config.load_skin_config(args.skin_config, sets)
+    recording = _load_recording(args.recording)
+    out_folder = Path(args.out) if args.out else Path(args.recording).parent
+    with OutputDir(out_folder) as out:
+        from skinning.nurbs import save_geomdl_json
+        from skinning.stage import check_recording, make_skin
+
+        from .plots import plot_skin_change
+
+        check_recording(recording)
+        started = time.perf_counter()
+        result = _unless_diverged(make_skin, recording, skin_cfg)
+        metrics = dict(result.metrics, skin_stage_seconds=time.perf_counter() - started)
+        result.skin.save_npz(out.path(SKIN_FILE))
+        result.clip.save_npz(out.path(CLIP_FILE))
+        plot_skin_change(result.clip, out.path(SKIN_PLOT_FILE))
+        save_geomdl_json(result.rest_control_net, result.layout, out.path(SKIN_NURBS_FILE))
+        out.write_json(SKIN_METRICS_FILE, metrics)
+    if not args.quiet:
+        m = result.metrics
+        print(f"skin: {m['vertices']} vertices, loop of {m['frames']} frames at {skin_cfg.fps:g} fps "
+              f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
+              f"(largest error {m['basis_max_error_mm']:.3f} mm)")
+        print(format_target_table([
+            ("upper-chest skin motion", f"{m['upper_chest_motion_mm']:.2f} mm", "2–6 mm (casual)", None),
+            ("abdomen outward motion", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
+                                       f"{m['abdomen_outward_lung_correlation']:.2f}", "outward on inhale", None),
+            ("loop seam", f"{m['loop_seam_mm']:.4f} mm", "≤ 0.05 mm", m["loop_seam_mm"] <= 0.05)]))
+        print(f"wrote {_written_list(out_folder, out.written)}")
+    return EXIT_OK
+
+
+def _load_recording(path: str) -> Any:
+    """A Recording from ``path``; a missing, foreign or incomplete file is bad input (exit 2)."""
+    from sim.recording import Recording
+
+    source = Path(path)
+    if not source.is_file():
+        raise ConfigError("--recording", "be an existing recording.npz file", path)
+    try:
+        return Recording.load_npz(source)
+    except (ValueError, OSError, KeyError) as err:
+        raise ConfigError("--recording", f"be a recording.npz of this version of tidal ({err})", path) from None
 
 
 def _cmd_styles(args: argparse.Namespace) -> int:

@@ -147,6 +147,21 @@ def load_anatomy(path: str | Path | None = None, overrides: Iterable[str] = ()) 
     return AnatomyConfig.from_mapping(apply_overrides(data, list(overrides)))
 
 
+SKIN_PACKAGE = "configs"
+DEFAULT_SKIN_FILE = "skin.toml"
+
+
+def load_skin_config(path: str | Path | None = None, overrides: Iterable[str] = ()):
+    """Load and validate a skin config (``None``: the shipped ``configs/skin.toml``)."""
+    from skinning.stage import SkinConfig
+
+    if path is None:
+        data = load_toml(resources.files(SKIN_PACKAGE).joinpath(DEFAULT_SKIN_FILE), "skin config")
+    else:
+        data = load_toml(path, "skin config")
+    return SkinConfig.from_mapping(apply_overrides(data, list(overrides)))
+
+
 # --------------------------------------------------------------------------------------------
 # --set overrides
 

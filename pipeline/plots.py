@@ -11,6 +11,7 @@ from typing import Mapping
 
 import matplotlib
 import matplotlib.style
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -53,6 +54,47 @@ def plot_ribs(recording: Recording, path: str | Path) -> None:
         axes.set_title("Rib rotations (right side)")
         axes.grid(True, alpha=0.3)
         axes.legend(title="rib", loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+        _save(figure, path)
+
+
+SKIN_PHASES = (0.0, 0.25, 0.5, 0.75)  #: fractions of the loop overlaid in the cross-section
+SKIN_EXAGGERATION = 10.0  #: breath offsets are millimetres: drawn ten times larger to be seen
+
+
+def plot_skin_change(clip, path: str | Path) -> None:
+    """The paper's Fig. 8 for a breath clip, as PNG.
+
+    Left: the torso's mid-sagittal section (front and back midlines, z against height) at four phases
+    of the breath overlaid, offsets exaggerated SKIN_EXAGGERATION times. Right: the largest offset
+    of every skin point over the breath [mm], unrolled over (u around the torso, v up the torso).
+    """
+    rows, columns = int(clip.meta["rows"]), int(clip.meta["columns"])
+    grid = lambda a: a.reshape(rows, columns + 1, 3)  # noqa: E731
+    rest = grid(clip.rest_points)
+    front, back = 0, columns // 2
+    with matplotlib.style.context("default"):
+        figure = Figure(figsize=(10.0, 5.0), dpi=FIGURE_DPI, layout="constrained")
+        FigureCanvasAgg(figure)
+        left, right = figure.subplots(1, 2, width_ratios=(1.0, 1.4))
+        colours = matplotlib.colormaps["plasma"].resampled(len(SKIN_PHASES) + 1)
+        for k, phase in enumerate(SKIN_PHASES):
+            frame = int(round(phase * clip.frame_count)) % clip.frame_count
+            shape = rest + SKIN_EXAGGERATION * grid(clip.offsets[frame])
+            for col, style in ((front, "-"), (back, "--")):
+                left.plot(shape[:, col, 2] * 100, shape[:, col, 1] * 100, style, color=colours(k),
+                          label=f"{phase:.2f} of the breath" if col == front else None, linewidth=1.3)
+        left.set_xlabel("z, front ← → [cm]")
+        left.set_ylabel("height [cm]")
+        left.set_aspect("equal")
+        left.set_title(f"mid-sagittal section, offsets ×{SKIN_EXAGGERATION:g}")
+        left.legend(loc="lower left", fontsize="small")
+        left.grid(True, alpha=0.3)
+        peak = np.linalg.norm(clip.offsets, axis=2).max(axis=0).reshape(rows, columns + 1) * 1e3
+        image = right.imshow(peak, origin="lower", aspect="auto", extent=(0.0, 1.0, 0.0, 1.0), cmap="magma")
+        right.set_xlabel("u around the torso (0 front, 0.25 left, 0.5 back, 0.75 right)")
+        right.set_ylabel("v, pelvis → neck")
+        right.set_title("largest offset over the breath")
+        figure.colorbar(image, ax=right, label="mm")
         _save(figure, path)
 
 

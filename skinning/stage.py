@@ -100,6 +100,7 @@ class SkinResult:
     rest_control_net: np.ndarray   #: (ctrl_v, ctrl_u, 3) [m] the rest frame's NURBS (before the fat)
     layout: SurfaceLayout
     binding: TraceBinding
+    trace_rest: np.ndarray         #: (rows, columns, 3) [m] trace vertices at the first output frame
     metrics: dict
 
 
@@ -186,7 +187,7 @@ def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
                       meta=meta)
     rest_ctrl = fitter.fit(trace[:1])[0]
     return SkinResult(skin=skin, clip=clip, rest_control_net=rest_ctrl, layout=layout, binding=binding,
-                      metrics=skin_metrics(clip))
+                      trace_rest=trace[0], metrics=skin_metrics(clip))
 
 
 def landmark_vertices(clip: BreathClip) -> dict[str, int]:

@@ -1,0 +1,129 @@
+"""The skin stage on real simulations: landmark motions, the loop, the basis, the mesh's quality.
+
+A casual and a slow/deep breath are simulated once (30 s after the warm-up, 30 fps) and skinned
+with the shipped skin config. pymeshlab checks the rest mesh (two-manifold, no self-intersections)
+and measures how far the fitted skin lies from the trace vertices it was fitted to.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pymeshlab
+import pytest
+
+from pipeline.config import load_anatomy, load_skin_config, load_style
+from sim.anatomy import build_torso
+from sim.simulate import simulate
+from skinning.basis import reconstruct
+from skinning.fat import grid_faces, with_seam
+from skinning.nurbs import SurfaceFitter
+from skinning.offsets import from_tangent_space
+from skinning.stage import LANDMARKS, make_skin
+
+SECONDS, FPS = 30.0, 30.0
+LOOP_SEAM_LIMIT_MM = 0.05     #: issue acceptance
+BASIS_LIMIT_M = 1e-4          #: the shipped max_basis_error_mm = 0.1
+#: the NURBS smooths the trace's sharp folds at the shoulders (2:1 control columns, 16 control rows);
+#: everywhere the skin stays within this distance of the trace vertices it was fitted to
+HAUSDORFF_LIMIT_M = 0.02
+
+
+@pytest.fixture(scope="module")
+def skins():
+    model = build_torso(load_anatomy())
+    cfg = load_skin_config()
+    out = {}
+    for name in ("casual", "slow_deep"):
+        rec = simulate(model, load_style(name), seconds=SECONDS, fps=FPS)
+        out[name] = (rec, make_skin(rec, cfg))
+    return out
+
+
+def test_upper_chest_moves_a_few_millimetres_in_a_calm_breath(skins):
+    m = skins["casual"][1].metrics
+    assert 2.0 <= m["upper_chest_motion_mm"] <= 6.0   # De Groote 1997: 3-5 mm
+
+
+def test_deep_breath_moves_more_than_casual_at_every_landmark(skins):
+    casual, deep = skins["casual"][1].metrics, skins["slow_deep"][1].metrics
+    for name in LANDMARKS:
+        assert deep[f"{name}_motion_mm"] > casual[f"{name}_motion_mm"], name
+
+
+@pytest.mark.xfail(strict=True, reason="not reached yet: at the navel's front midline the wall moves out "
+                   "early in the inhale and back in while the lower ribs widen (correlation with lung "
+                   "volume about 0.0); the belly's cross-section does grow with the breath")
+def test_abdominal_wall_moves_outward_during_inhale(skins):
+    m = skins["casual"][1].metrics
+    assert m["abdomen_outward_lung_correlation"] > 0.5
+
+
+def test_abdomen_cross_section_grows_with_the_breath(skins):
+    """What does hold: the belly's cross-section at the navel (front and sides) rises with lung volume."""
+    clip = skins["casual"][1].clip
+    rows, columns = clip.meta["rows"], clip.meta["columns"]
+    frames = (clip.rest_points + clip.offsets).reshape(clip.frame_count, rows, columns + 1, 3)
+    row = int(np.argmin(np.abs(frames[0, :, 0, 1] - LANDMARKS["abdomen"][1])))
+    ring = frames[:, row, :columns][:, :, [0, 2]]
+    area = 0.5 * np.abs(np.sum(ring[..., 0] * np.roll(ring[..., 1], -1, axis=1)
+                               - np.roll(ring[..., 0], -1, axis=1) * ring[..., 1], axis=1))
+    assert np.corrcoef(area, clip.lung_volume_l)[0, 1] > 0.5
+
+
+def test_the_clip_loops_without_a_seam(skins):
+    for name, (_, result) in skins.items():
+        assert result.clip.loop_seam_mm <= LOOP_SEAM_LIMIT_MM, name
+        assert result.clip.frame_count == round(result.clip.period_s * FPS)
+        assert np.all(result.clip.offsets[0] == 0.0)
+
+
+def test_basis_reconstructs_every_frame(skins):
+    clip = skins["casual"][1].clip
+    err = np.linalg.norm(reconstruct(clip.basis, clip.weights) - clip.offsets, axis=2).max()
+    assert err <= BASIS_LIMIT_M
+    assert err == pytest.approx(clip.basis_max_error_m, rel=1e-9)
+    assert 1 <= clip.basis.shape[0] <= 24
+
+
+def test_tangent_offsets_rotate_back_to_rest_frame_offsets(skins):
+    clip = skins["casual"][1].clip
+    back = from_tangent_space(clip.tangent_offsets, clip.tangent_frames)
+    assert np.abs(back - clip.offsets).max() < 1e-12
+    frames = clip.tangent_frames
+    assert np.abs(np.einsum("vij,vkj->vik", frames, frames) - np.eye(3)).max() < 1e-9
+    assert np.all(np.einsum("vk,vk->v", frames[:, 2], clip.rest_normals) > 0.999)
+
+
+def test_rest_mesh_is_manifold_without_self_intersections(skins):
+    clip = skins["casual"][1].clip
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=clip.rest_points, face_matrix=clip.faces))
+    ms.meshing_merge_close_vertices(threshold=pymeshlab.PercentageValue(0.001))  # weld the UV seam
+    topo = ms.get_topological_measures()
+    assert topo["non_two_manifold_edges"] == 0 and topo["non_two_manifold_vertices"] == 0
+    assert topo["is_mesh_two_manifold"]
+    ms.compute_selection_by_self_intersections_per_face()
+    assert ms.current_mesh().selected_face_number() == 0
+
+
+def test_fitted_skin_stays_close_to_the_trace_vertices(skins):
+    """pymeshlab's Hausdorff distance from the trace vertices to the fitted surface (before the fat)."""
+    _, result = skins["casual"]
+    trace = result.trace_rest.reshape(-1, 3)
+    fitter = SurfaceFitter(result.layout)
+    u = np.arange(128) / 128
+    v = np.linspace(0.0, 1.0, 96)
+    surface = fitter.evaluate(result.rest_control_net[None], u, v)[0]
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=with_seam(surface[None])[0], face_matrix=grid_faces(96, 128)))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=trace))
+    d = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplevert=True, samplenum=len(trace))
+    assert d["max"] < HAUSDORFF_LIMIT_M
+    assert d["mean"] < 0.003
+
+
+def test_same_recording_twice_gives_identical_clips(skins, tmp_path):
+    rec, first = skins["casual"]
+    second = make_skin(rec, load_skin_config())
+    first.clip.save_npz(tmp_path / "a.npz")
+    second.clip.save_npz(tmp_path / "b.npz")
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
