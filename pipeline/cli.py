@@ -97,9 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
                                              "breath offsets for characters.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    run = commands.add_parser("run", help="simulate the casual breath into out/casual/ and report",
+    run = commands.add_parser("run", help="simulate, skin and export the casual breath into out/casual/",
                               description="The default job: simulate a breath style (casual unless "
-                                          "--style says otherwise) and report its metrics.")
+                                          "--style says otherwise), skin it into a looping clip and "
+                                          "export USD, EXR vertex textures and glTF, all into one folder.")
     _add_simulation_flags(run)
     run.set_defaults(handler=_cmd_run)
 
@@ -127,6 +128,24 @@ def build_parser() -> argparse.ArgumentParser:
                       help="override a skin config value (fat.thickness=6, mesh.u_resolution=96); repeatable")
     skin.add_argument("--quiet", action="store_true", help="print nothing on success")
     skin.set_defaults(handler=_cmd_skin)
+
+    export = commands.add_parser("export", help="write a breath clip as USD, EXR vertex textures and glTF",
+                                 description="Export clip.npz: USD blend shapes (breath.usda) and a point "
+                                             "cache (breath_points.usdc), EXR vertex-animation textures "
+                                             "(vat/), glTF morph targets (breath.glb).")
+    export.add_argument("--clip", required=True, metavar="FILE.npz", help="a clip.npz of tidal skin")
+    export.add_argument("--formats", default=",".join(EXPORT_FORMATS), metavar="LIST",
+                        help=f"comma-separated, any of {', '.join(EXPORT_FORMATS)} (default: all)")
+    export.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the clip's)")
+    export.add_argument("--units", default="m", metavar="m|cm",
+                        help="USD units: metres or centimetres (points and metersPerUnit together)")
+    export.add_argument("--usd-binary", action="store_true", help="write breath.usdc instead of breath.usda")
+    export.add_argument("--vat-space", default="object", metavar="object|tangent",
+                        help="offsets in the rest (object) frame or each vertex's tangent frame")
+    export.add_argument("--vat-max-width", type=int, default=4096, metavar="N",
+                        help="widest vertex texture (texels); rows wrap beyond it (default 4096, at most 8192)")
+    export.add_argument("--quiet", action="store_true", help="print nothing on success")
+    export.set_defaults(handler=_cmd_export)
 
     styles = commands.add_parser("styles", help="list the breath-style presets and their values")
     styles.set_defaults(handler=_cmd_styles)
@@ -161,9 +180,22 @@ def _add_simulation_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    # For now the whole job is one simulated style; skinning and export stages join it later.
+    # simulate → skin → export into one folder; each stage is the command of its name.
     args.scenario = None
-    return _cmd_simulate(args)
+    status = _cmd_simulate(args)
+    if status != EXIT_OK:
+        return status
+    folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(config.load_style(
+        args.style, config.split_overrides(args.sets)[0]).name)
+    quiet = ["--quiet"] if args.quiet else []
+    skin_args = build_parser().parse_args(["skin", "--recording", str(folder / RECORDING_FILE),
+                                           "--out", str(folder), *quiet])
+    status = _cmd_skin(skin_args)
+    if status != EXIT_OK:
+        return status
+    export_args = build_parser().parse_args(["export", "--clip", str(folder / CLIP_FILE), "--out", str(folder),
+                                             *quiet])
+    return _cmd_export(export_args)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -298,6 +330,104 @@ def _load_recording(path: str) -> Any:
         return Recording.load_npz(source)
     except (ValueError, OSError, KeyError) as err:
         raise ConfigError("--recording", f"be a recording.npz of this version of tidal ({err})", path) from None
+
+
+EXPORT_FORMATS = ("usd", "vat", "gltf")
+EXPORT_MANIFEST = "export_manifest.json"  #: what tidal export wrote, with hashes: its files may be replaced
+
+
+def _export_targets(formats: Sequence[str], binary_usd: bool) -> list[str]:
+    names = []
+    if "usd" in formats:
+        names += ["breath.usdc" if binary_usd else "breath.usda", "breath_points.usdc"]
+    if "vat" in formats:
+        names += ["vat/offsets.exr", "vat/normals.exr", "vat/vat.json", "vat/mesh.glb", "vat/mesh.usda"]
+    if "gltf" in formats:
+        names += ["breath.glb"]
+    return names
+
+
+def _check_not_foreign(folder: Path, names: Sequence[str]) -> None:
+    """Refuse to replace a file tidal did not write (listed, unchanged, in the folder's manifest)."""
+    import hashlib
+    import json
+
+    manifest = {}
+    path = folder / EXPORT_MANIFEST
+    if path.is_file():
+        try:
+            manifest = json.loads(path.read_text()).get("files", {})
+        except (ValueError, AttributeError):
+            manifest = {}
+    for name in names:
+        target = folder / name
+        if target.exists():
+            digest = hashlib.sha256(target.read_bytes()).hexdigest() if target.is_file() else None
+            if manifest.get(name) != digest:
+                raise ConfigError("--out", "not hold files tidal export did not write (move or delete it)",
+                                  target.as_posix())
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    import hashlib
+
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    if not formats or any(f not in EXPORT_FORMATS for f in formats):
+        raise ConfigError("--formats", "be a comma-separated list of " + ", ".join(EXPORT_FORMATS), args.formats)
+    if args.units not in ("m", "cm"):
+        raise ConfigError("--units", "be m or cm", args.units)
+    if args.vat_space not in ("object", "tangent"):
+        raise ConfigError("--vat-space", "be object or tangent", args.vat_space)
+    if not 1 <= args.vat_max_width <= 8192:
+        raise ConfigError("--vat-max-width", "be in [1, 8192]", args.vat_max_width)
+    clip = _load_clip(args.clip)
+    out_folder = Path(args.out) if args.out else Path(args.clip).parent
+    names = _export_targets(formats, args.usd_binary)
+    _check_not_foreign(out_folder, names)
+    with OutputDir(out_folder) as out:
+        from exporters import check_clip
+
+        check_clip(clip)
+        started = time.perf_counter()
+        if "usd" in formats:
+            from exporters.usd import write_point_cache, write_usd
+
+            write_usd(clip, out.path(names[0]), units=args.units, binary=args.usd_binary)
+            write_point_cache(clip, out.path("breath_points.usdc"), units=args.units)
+        if "vat" in formats:
+            from exporters.vat import write_vat
+
+            write_vat(clip, out.root, space=args.vat_space, max_width=args.vat_max_width)
+        if "gltf" in formats:
+            from exporters.gltf import write_gltf
+
+            write_gltf(clip, out.path("breath.glb"))
+        seconds = time.perf_counter() - started
+        staged = {n: out.root / n for n in names}
+        missing = [n for n, p in staged.items() if not p.is_file()]
+        if missing:
+            raise CommandFailed(1, f"export did not write {', '.join(missing)}")
+        out.write_json(EXPORT_MANIFEST, {
+            "clip": Path(args.clip).name, "formats": formats,
+            "files": {n: hashlib.sha256(p.read_bytes()).hexdigest() for n, p in staged.items()}})
+    if not args.quiet:
+        sizes = ", ".join(f"{n} {(out_folder / n).stat().st_size / 1e6:.2f} MB" for n in names)
+        print(f"exported {clip.frame_count} frames, {clip.basis.shape[0]} shapes in {seconds:.2f} s: {sizes}")
+        print(f"wrote {_written_list(out_folder, out.written)}")
+    return EXIT_OK
+
+
+def _load_clip(path: str) -> Any:
+    """A BreathClip from ``path``; a missing, foreign or incomplete file is bad input (exit 2)."""
+    from skinning.clip import BreathClip
+
+    source = Path(path)
+    if not source.is_file():
+        raise ConfigError("--clip", "be an existing clip.npz file", path)
+    try:
+        return BreathClip.load_npz(source)
+    except (ValueError, OSError, KeyError) as err:
+        raise ConfigError("--clip", f"be a clip.npz of this version of tidal ({err})", path) from None
 
 
 def _cmd_styles(args: argparse.Namespace) -> int:

@@ -80,6 +80,13 @@ class OutputDir:
         target.parent.mkdir(parents=True, exist_ok=True)
         return target
 
+    @property
+    def root(self) -> Path:
+        """The staging folder itself (for writers that lay out several files under a folder)."""
+        if self._staging is None:
+            raise RuntimeError("OutputDir.root must be used inside the with-block")
+        return self._staging
+
     def write_text(self, name: str, text: str) -> Path:
         """Stage a UTF-8 text file with Unix line endings; returns its staging path."""
         target = self.path(name)

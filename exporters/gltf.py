@@ -1,0 +1,282 @@
+"""glTF 2.0 binary (.glb) export: the breath clip as morph targets with a looping weight animation.
+
+``breath.glb`` holds one mesh with one triangle primitive: the rest shape (POSITION [m], NORMAL,
+TEXCOORD_0), the clip's blend-shape basis as morph targets (POSITION deltas [m] and NORMAL deltas)
+and one animation, ``breath``, that drives the mesh's morph weights at the clip's rate and loops
+(its last keyframe, at ``F / fps`` seconds, repeats frame 0). three.js, Blender, Godot and Unity
+glTFast play it as is.
+
+Conventions: the clip's frame is already glTF's (Y up, metres, +Z forward), so points are written
+unchanged. glTF's UV origin is the top-left of the image while the clip's UVs have v = 0 at the
+pelvis (bottom-left origin, like USD ``st``), so every UV set is stored as (u, 1 - v).
+
+Files are written with pygltflib; the same input gives the same bytes.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pygltflib
+
+from sim.validate import ConfigError
+
+GLTF_FILE = "breath.glb"  #: the exporter's file name inside an export folder
+GENERATOR = "tidal"
+ANIMATION_NAME = "breath"
+MESH_NAME = "breath"
+TARGET_NAME_FORMAT = "breath_{:02d}"  #: morph target k is named breath_00, breath_01, ...
+
+_UINT16_LIMIT = 65535  # glTF reserves the largest index value of a component type (restart)
+
+
+# ---------------------------------------------------------------------------------------------
+# input checks
+
+def _float_array(field: str, value: Any, shape: tuple[int | None, ...], rule: str) -> np.ndarray:
+    """``value`` as a finite float64 array whose shape matches ``shape`` (None: any length)."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(field, "be a numeric array", type(value).__name__) from None
+    if array.ndim != len(shape) or any(want is not None and got != want
+                                       for got, want in zip(array.shape, shape)):
+        raise ConfigError(field, f"have shape {rule}", tuple(array.shape))
+    if not np.all(np.isfinite(array)):
+        raise ConfigError(field, "be finite", float(array[~np.isfinite(array)][0]))
+    return array
+
+
+def _scalar(field: str, value: Any, positive: bool) -> float:
+    """``value`` as a finite float, > 0 when ``positive`` else >= 0."""
+    ok = (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+          and np.isfinite(value) and (value > 0 if positive else value >= 0))
+    if not ok:
+        raise ConfigError(field, "be a positive finite number" if positive else
+                          "be a non-negative finite number", value)
+    return float(value)
+
+
+def _faces_array(field: str, value: Any, vertex_count: int) -> np.ndarray:
+    """``value`` as an (M, 3) int64 array of vertex indices in [0, vertex_count), M >= 1."""
+    array = np.asarray(value)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] < 1:
+        raise ConfigError(field, "have shape (M, 3) with M >= 1", tuple(array.shape))
+    if not np.issubdtype(array.dtype, np.integer):
+        if not (np.issubdtype(array.dtype, np.floating) and np.all(np.isfinite(array))
+                and np.all(array == np.round(array))):
+            raise ConfigError(field, "hold integer vertex indices", str(array.dtype))
+    array = array.astype(np.int64)
+    bad = (array < 0) | (array >= vertex_count)
+    if np.any(bad):
+        raise ConfigError(field, f"index vertices in [0, {vertex_count})", int(array[bad][0]))
+    return array
+
+
+def _mesh_arrays(points: Any, normals: Any, faces: Any, uvs: dict[str, Any]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Checked (V, 3) points, (V, 3) normals, (M, 3) faces and (V, 2) UV sets; V >= 3."""
+    points = _float_array("points", points, (None, 3), "(V, 3)")
+    count = points.shape[0]
+    if count < 3:
+        raise ConfigError("points", "hold at least 3 vertices", count)
+    normals = _float_array("normals", normals, (count, 3), f"(V, 3) with V = {count} (points)")
+    faces = _faces_array("faces", faces, count)
+    checked = {name: _float_array(name, uv, (count, 2), f"(V, 2) with V = {count} (points)")
+               for name, uv in uvs.items()}
+    return points, normals, faces, checked
+
+
+def _check_clip(clip: Any) -> dict[str, Any]:
+    """The clip's arrays, checked against one another; raises ConfigError naming the field."""
+    points = _float_array("clip.rest_points", clip.rest_points, (None, 3), "(V, 3)")
+    count = points.shape[0]
+    if count < 3:
+        raise ConfigError("clip.rest_points", "hold at least 3 vertices", count)
+    v_rule = f"with V = {count} (clip.rest_points)"
+    normals = _float_array("clip.rest_normals", clip.rest_normals, (count, 3), f"(V, 3) {v_rule}")
+    uv = _float_array("clip.uv", clip.uv, (count, 2), f"(V, 2) {v_rule}")
+    faces = _faces_array("clip.faces", clip.faces, count)
+    offsets = _float_array("clip.offsets", clip.offsets, (None, count, 3), f"(F, V, 3) {v_rule}")
+    frames = offsets.shape[0]
+    if frames < 1:
+        raise ConfigError("clip.offsets", "hold at least one frame", frames)
+    f_rule = f"with F = {frames} (clip.offsets)"
+    normal_offsets = _float_array("clip.normal_offsets", clip.normal_offsets, (frames, count, 3),
+                                  f"(F, V, 3) {f_rule}, V = {count}")
+    basis = _float_array("clip.basis", clip.basis, (None, count, 3), f"(K, V, 3) {v_rule}")
+    shapes = basis.shape[0]
+    if shapes < 1:
+        raise ConfigError("clip.basis", "hold at least one shape", shapes)
+    weights = _float_array("clip.weights", clip.weights, (frames, shapes),
+                           f"(F, K) {f_rule}, K = {shapes} (clip.basis)")
+    fps = _scalar("clip.fps", clip.fps, positive=True)
+    error = _scalar("clip.basis_max_error_m", clip.basis_max_error_m, positive=False)
+    period = _scalar("clip.period_s", clip.period_s, positive=True)
+    style = clip.meta.get("style") if isinstance(clip.meta, dict) else None
+    name = style.get("name") if isinstance(style, dict) else None
+    if not isinstance(name, str):
+        raise ConfigError("clip.meta.style.name", "be a string", name)
+    return {"points": points, "normals": normals, "uv": uv, "faces": faces, "offsets": offsets,
+            "normal_offsets": normal_offsets, "basis": basis, "weights": weights,
+            "fps": fps, "basis_max_error_m": error, "style": name, "period_s": period}
+
+
+# ---------------------------------------------------------------------------------------------
+# glTF assembly
+
+class _Builder:
+    """Collects accessors and their bufferViews in one binary buffer (each view 4-byte aligned)."""
+
+    def __init__(self) -> None:
+        self.gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0", generator=GENERATOR))
+        self.gltf.buffers = [pygltflib.Buffer(byteLength=0)]
+        self.blob = bytearray()
+
+    def accessor(self, data: np.ndarray, accessor_type: str, *, target: int | None = None,
+                 bounds: bool = False) -> int:
+        """Append ``data`` (count, components) or (count,) as one accessor; its index.
+
+        ``bounds`` writes the per-component min and max (required for POSITION, morph-target
+        POSITION deltas and animation inputs). The data must already have its final dtype.
+        """
+        component = {np.dtype(np.float32): pygltflib.FLOAT,
+                     np.dtype(np.uint32): pygltflib.UNSIGNED_INT,
+                     np.dtype(np.uint16): pygltflib.UNSIGNED_SHORT}[data.dtype]
+        raw = np.ascontiguousarray(data).astype(data.dtype.newbyteorder("<"), copy=False).tobytes()
+        offset = len(self.blob)
+        self.blob += raw
+        self.blob += b"\0" * (-len(self.blob) % 4)
+        self.gltf.bufferViews.append(pygltflib.BufferView(buffer=0, byteOffset=offset,
+                                                          byteLength=len(raw), target=target))
+        columns = data.reshape(data.shape[0], -1)
+        accessor = pygltflib.Accessor(bufferView=len(self.gltf.bufferViews) - 1, byteOffset=0,
+                                      componentType=component, count=int(data.shape[0]),
+                                      type=accessor_type)
+        if bounds:
+            accessor.min = [float(x) for x in columns.min(axis=0)]
+            accessor.max = [float(x) for x in columns.max(axis=0)]
+        self.gltf.accessors.append(accessor)
+        return len(self.gltf.accessors) - 1
+
+    def vertex(self, data: np.ndarray, accessor_type: str, bounds: bool = False) -> int:
+        return self.accessor(np.asarray(data, dtype=np.float32), accessor_type,
+                             target=pygltflib.ARRAY_BUFFER, bounds=bounds)
+
+    def indices(self, faces: np.ndarray, vertex_count: int) -> int:
+        dtype = np.uint16 if vertex_count <= _UINT16_LIMIT else np.uint32
+        return self.accessor(faces.reshape(-1).astype(dtype), pygltflib.SCALAR,
+                             target=pygltflib.ELEMENT_ARRAY_BUFFER)
+
+    def glb_bytes(self) -> bytes:
+        self.gltf.buffers[0].byteLength = len(self.blob)
+        self.gltf.set_binary_blob(bytes(self.blob))
+        return b"".join(self.gltf.save_to_bytes())
+
+
+def _top_left_uv(uv: np.ndarray) -> np.ndarray:
+    """(V, 2) bottom-left-origin UVs → glTF's top-left origin: (u, v) → (u, 1 - v)."""
+    return np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)
+
+
+def _static_primitive(builder: _Builder, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                      uvs: list[np.ndarray]) -> pygltflib.Primitive:
+    attributes = pygltflib.Attributes(
+        POSITION=builder.vertex(points, pygltflib.VEC3, bounds=True),
+        NORMAL=builder.vertex(normals, pygltflib.VEC3))
+    for i, uv in enumerate(uvs):
+        setattr(attributes, f"TEXCOORD_{i}", builder.vertex(_top_left_uv(uv), pygltflib.VEC2))
+    return pygltflib.Primitive(attributes=attributes, indices=builder.indices(faces, points.shape[0]),
+                               mode=pygltflib.TRIANGLES)
+
+
+def _write(path: str | Path, data: bytes) -> Path:
+    path = Path(path)
+    path.write_bytes(data)
+    return path
+
+
+def normal_deltas(weights: np.ndarray, normal_offsets: np.ndarray) -> np.ndarray:
+    """Per-shape normal deltas N (K, V, 3): the least-squares solution of weights @ N = normal_offsets.
+
+    weights (F, K) [m, as the clip's weights]; normal_offsets (F, V, 3) unit-normal differences.
+    A renderer adds Σ_k w_k N_k to the rest normal (and renormalises), so N is in 1/m.
+    """
+    frames, shapes = weights.shape
+    flat = normal_offsets.reshape(frames, -1)
+    solution, *_ = np.linalg.lstsq(weights, flat, rcond=None)
+    return solution.reshape(shapes, -1, 3)
+
+
+def _build_clip(clip: Any) -> _Builder:
+    c = _check_clip(clip)
+    frames, shapes = c["weights"].shape
+    builder = _Builder()
+    primitive = _static_primitive(builder, c["points"], c["normals"], c["faces"], [c["uv"]])
+    deltas = normal_deltas(c["weights"], c["normal_offsets"])
+    for k in range(shapes):
+        primitive.targets.append(pygltflib.Attributes(
+            POSITION=builder.vertex(c["basis"][k], pygltflib.VEC3, bounds=True),
+            NORMAL=builder.vertex(deltas[k], pygltflib.VEC3)))
+    names = [TARGET_NAME_FORMAT.format(k) for k in range(shapes)]
+    gltf = builder.gltf
+    gltf.meshes = [pygltflib.Mesh(name=MESH_NAME, primitives=[primitive], weights=[0.0] * shapes,
+                                  extras={"targetNames": names})]
+    gltf.nodes = [pygltflib.Node(name=MESH_NAME, mesh=0)]
+    gltf.scenes = [pygltflib.Scene(name=MESH_NAME, nodes=[0])]
+    gltf.scene = 0
+
+    # F + 1 keyframes: frame F repeats frame 0, so the last interval closes the loop.
+    times = (np.arange(frames + 1, dtype=np.float64) / c["fps"]).astype(np.float32)
+    keyed = np.concatenate([c["weights"], c["weights"][:1]], axis=0).astype(np.float32)
+    time_accessor = builder.accessor(times, pygltflib.SCALAR, bounds=True)
+    weight_accessor = builder.accessor(keyed.reshape(-1), pygltflib.SCALAR)
+    gltf.animations = [pygltflib.Animation(
+        name=ANIMATION_NAME,
+        samplers=[pygltflib.AnimationSampler(input=time_accessor, output=weight_accessor,
+                                             interpolation=pygltflib.ANIM_LINEAR)],
+        channels=[pygltflib.AnimationChannel(sampler=0, target=pygltflib.AnimationChannelTarget(
+            node=0, path=pygltflib.WEIGHTS))])]
+    gltf.asset.extras = {"style": c["style"], "fps": c["fps"], "period_s": c["period_s"],
+                         "frame_count": int(frames), "loop": True,
+                         "basis_max_error_m": c["basis_max_error_m"], "units": "m", "up_axis": "Y"}
+    return builder
+
+
+def write_gltf(clip: Any, path: str | Path) -> Path:
+    """Write ``clip`` (a BreathClip) as a binary glTF file at ``path`` (normally ``breath.glb``).
+
+    One mesh with one primitive: POSITION float32 (V, 3) [m] with min/max, NORMAL (V, 3),
+    TEXCOORD_0 (V, 2) stored as (u, 1 - v), indices uint16 when V <= 65535 else uint32. The K basis
+    shapes are morph targets: POSITION deltas (V, 3) [m] with min/max, NORMAL deltas (V, 3) from
+    :func:`normal_deltas`; ``mesh.weights`` are all 0 and ``mesh.extras.targetNames`` are
+    ``breath_00``, ``breath_01``, .... The animation ``breath`` drives the node's ``weights`` with
+    LINEAR interpolation at the F + 1 times k / fps [s], k = 0..F, its output the (F + 1) x K
+    weights with frame F = frame 0. ``asset.extras`` hold style, fps, period_s, frame_count, loop
+    and basis_max_error_m [m].
+
+    Raises ConfigError naming the clip field for mismatched shapes, out-of-range faces or
+    non-finite values; nothing is written then. Returns ``path`` as a Path.
+    """
+    return _write(path, _build_clip(clip).glb_bytes())
+
+
+def write_static_mesh_glb(path: str | Path, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                          uv0: np.ndarray, uv1: np.ndarray | None = None) -> Path:
+    """Write one static triangle mesh as a binary glTF file at ``path``; returns ``path``.
+
+    points (V, 3) [m]; normals (V, 3); faces (M, 3) vertex indices in [0, V); uv0 (V, 2) and the
+    optional uv1 (V, 2) with a bottom-left origin (v = 0 at the bottom, as in USD ``st``), stored
+    as TEXCOORD_0 and TEXCOORD_1 in glTF's top-left origin, (u, 1 - v). Raises ConfigError naming
+    the argument (``points``, ``normals``, ``faces``, ``uv0``, ``uv1``) for bad input.
+    """
+    uvs = {"uv0": uv0} if uv1 is None else {"uv0": uv0, "uv1": uv1}
+    points, normals, faces, checked = _mesh_arrays(points, normals, faces, uvs)
+    builder = _Builder()
+    primitive = _static_primitive(builder, points, normals, faces, list(checked.values()))
+    builder.gltf.meshes = [pygltflib.Mesh(name="mesh", primitives=[primitive])]
+    builder.gltf.nodes = [pygltflib.Node(name="mesh", mesh=0)]
+    builder.gltf.scenes = [pygltflib.Scene(nodes=[0])]
+    builder.gltf.scene = 0
+    return _write(path, builder.glb_bytes())

@@ -1,0 +1,383 @@
+"""EXR vertex-animation textures (VAT) of a breath clip, in SideFX Labs VAT 3.0 "soft body" layout.
+
+The clip's per-frame vertex offsets (and normals) are baked into two half-float RGBA textures so that
+a vertex shader can play the breath on the rest mesh with no blend-shape support at all:
+
+- ``vat/offsets.exr``: RGB = the vertex's offset from the rest shape [m], in the rest (object) frame
+  or along the vertex's rest tangent frame (T, B, N); A = 1 (0 in the unused texels of a frame's
+  last row).
+- ``vat/normals.exr``: RGB = the frame's unit normal, in the same space; A = 1 (0 where unused).
+- ``vat/vat.json``: SideFX's legacy real-time data keys and ours (see :func:`vat_metadata`).
+- ``vat/mesh.glb`` and ``vat/mesh.usda``: the rest mesh with the lookup UVs in its second UV set.
+
+Layout (SideFX Labs VAT 3.0 soft body; frame 0 at the top of the image):
+
+- one texel per vertex; width ``W = min(max_width, V)``; rows per frame ``R = ceil(V / W)``;
+  height ``H = R * F``; vertex ``i`` of frame ``f`` is at image row ``f * R + i // W`` (row 0 is
+  the top scanline of the EXR) and column ``i % W``;
+- lookup UV of vertex ``i`` (the mesh's second UV set): ``u = (i mod W + 0.5) / W`` and
+  ``v = 1 - (floor(i / W) + 0.5) / H`` for a bottom-left UV origin (Houdini, USD ``st``, OpenGL,
+  Unity); a top-left origin (glTF, Direct3D, Unreal) stores ``v = (floor(i / W) + 0.5) / H``;
+- the shader adds the frame: texel row ``f * R + floor(i / W)``, recomputed from the lookup v.
+
+Textures: half-float RGBA, ZIP compression, scanline, linear data. Engines must sample them with
+point (nearest) filtering, no mipmaps, no sRGB conversion, clamp in u (repeat in v is not needed:
+every frame is addressed explicitly). The reference shaders are ``exporters/shaders/tidal_vat.glsl``
+and ``tidal_vat.hlsl``; :func:`decode_vat` is a numpy copy of their arithmetic.
+
+The JSON is a single object (SideFX writes a list holding one object) whose keys are SideFX's legacy
+real-time data keys -- ``"Name"``, ``"Frame Count"``, ``"Houdini FPS"`` (the clip's rate: SideFX has
+no separate speed key; its shaders take a playback speed multiplier, 1 here), ``"Bound Min X"`` ...
+``"Bound Max Z"`` (the per-axis range of the offsets texture's RGB over all frames, in the texture's
+space [m]: what SideFX records for soft bodies, needed only for LDR decoding, which half-float
+textures do not use), ``"Two Position Textures"`` (0) and ``"Axis System"`` -- followed by ours.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.validate import ConfigError
+
+VAT_FORMAT = "tidal.vat/1"
+MAX_TEXTURE_SIZE = 8192            #: texels a side: the largest texture every target engine loads
+DEFAULT_MAX_WIDTH = 4096           #: texels; a power of two that leaves room for 2 rows per frame
+SPACES = ("object", "tangent")
+ORIGINS = ("bottom-left", "top-left")
+REST_POSE = "end of exhale, bind pose"
+FILTERING = "point, no mipmaps, no sRGB (linear)"
+#: the clip's axes (sim.anatomy): +Y up, +Z forward, +X the body's left; right-handed, like glTF
+AXIS_SYSTEM = "Right-Handed Y-Up"
+
+
+@dataclass(frozen=True)
+class VatLayout:
+    """Where each vertex of each frame lives in the textures (all sizes in texels).
+
+    width W = min(max_width, vertex_count); rows_per_frame R = ceil(vertex_count / W);
+    height H = R * frame_count; frame0 "top": frame f fills image rows [f R, (f + 1) R).
+    """
+
+    width: int
+    rows_per_frame: int
+    height: int
+    vertex_count: int
+    frame_count: int
+    frame0: str = "top"
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_mapping(cls, layout: "VatLayout | Mapping") -> "VatLayout":
+        """A VatLayout from itself or from a mapping like vat.json's ``"layout"``."""
+        if isinstance(layout, VatLayout):
+            return layout
+        try:
+            made = cls(**{k: layout[k] for k in ("width", "rows_per_frame", "height", "vertex_count",
+                                                 "frame_count")}, frame0=layout.get("frame0", "top"))
+        except (KeyError, TypeError) as err:
+            raise ConfigError("layout", "hold width, rows_per_frame, height, vertex_count and frame_count",
+                              str(err)) from None
+        expected = vat_layout(made.vertex_count, made.frame_count, max_width=made.width)
+        if made != expected or made.frame0 != "top":
+            raise ConfigError("layout", f"be consistent ({expected.as_dict()})", made.as_dict())
+        return made
+
+
+def _check_int(field: str, value, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(field, "be an integer", value)
+    value = int(value)
+    if value < lo or (hi is not None and value > hi):
+        rule = f"be in [{lo}, {hi}]" if hi is not None else f"be at least {lo}"
+        raise ConfigError(field, rule, value)
+    return value
+
+
+def vat_layout(vertex_count: int, frame_count: int, *, max_width: int = DEFAULT_MAX_WIDTH) -> VatLayout:
+    """The texture layout of ``vertex_count`` vertices over ``frame_count`` frames.
+
+    ``max_width`` [texels] in [1, 8192]. Raises ConfigError when the height R * F would pass
+    MAX_TEXTURE_SIZE, naming the option that fixes it (``--vat-max-width`` or ``--fps``).
+    """
+    max_width = _check_int("--vat-max-width", max_width, 1, MAX_TEXTURE_SIZE)
+    vertex_count = _check_int("vertex_count", vertex_count, 1)
+    frame_count = _check_int("frame_count", frame_count, 1)
+    width = min(max_width, vertex_count)
+    rows = -(-vertex_count // width)
+    height = rows * frame_count
+    if height > MAX_TEXTURE_SIZE:
+        if width < MAX_TEXTURE_SIZE and rows > 1:
+            fix = f"raise --vat-max-width (now {width}) or make the clip with a lower --fps (tidal skin)"
+        else:
+            fix = "make the clip with a lower --fps (tidal skin): fewer frames per loop"
+        raise ConfigError("vat texture height",
+                          f"be at most {MAX_TEXTURE_SIZE} texels (frames x rows per frame = "
+                          f"{frame_count} x {rows}); {fix}", height)
+    return VatLayout(width=width, rows_per_frame=rows, height=height, vertex_count=vertex_count,
+                     frame_count=frame_count)
+
+
+def vat_lookup_uv(vertex_count: int, width: int, rows_per_frame: int, frame_count: int,
+                  origin: str = "bottom-left") -> np.ndarray:
+    """The lookup UVs (vertex_count, 2) float64 that address each vertex's texel in frame 0.
+
+    u = (i mod W + 0.5) / W; v = 1 - (floor(i / W) + 0.5) / (R F) for origin "bottom-left"
+    (Houdini, USD st, OpenGL, Unity), v = (floor(i / W) + 0.5) / (R F) for "top-left" (glTF).
+    """
+    vertex_count = _check_int("vertex_count", vertex_count, 1)
+    width = _check_int("width", width, 1, MAX_TEXTURE_SIZE)
+    rows_per_frame = _check_int("rows_per_frame", rows_per_frame, 1)
+    frame_count = _check_int("frame_count", frame_count, 1)
+    if width * rows_per_frame < vertex_count:
+        raise ConfigError("width x rows_per_frame", f"hold the {vertex_count} vertices",
+                          width * rows_per_frame)
+    if origin not in ORIGINS:
+        raise ConfigError("origin", "be bottom-left or top-left", origin)
+    i = np.arange(vertex_count)
+    height = rows_per_frame * frame_count
+    u = (i % width + 0.5) / width
+    v = (i // width + 0.5) / height
+    if origin == "bottom-left":
+        v = 1.0 - v
+    return np.stack([u, v], axis=-1)
+
+
+def _pack(values: np.ndarray, layout: VatLayout) -> np.ndarray:
+    """(F, V, 3) values → (H, W, 4) float16 texture: RGB = values, A = 1 (0 in unused texels)."""
+    F, V = values.shape[:2]
+    W, R = layout.width, layout.rows_per_frame
+    texels = np.zeros((F, R * W, 4), dtype=np.float16)
+    texels[:, :V, :3] = values.astype(np.float16)
+    texels[:, :V, 3] = 1.0
+    return texels.reshape(F * R, W, 4)
+
+
+def frame_normals(clip, space: str = "object") -> np.ndarray:
+    """Unit normals (F, V, 3) of every frame: rest_normals + normal_offsets, renormalised.
+
+    ``space`` "object": rest-frame axes; "tangent": components along each vertex's rest tangent
+    frame rows (T, B, N).
+    """
+    normals = np.asarray(clip.rest_normals, dtype=np.float64)[None] + np.asarray(clip.normal_offsets)
+    length = np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals = normals / np.where(length > 0.0, length, 1.0)
+    if space == "tangent":
+        normals = np.einsum("vij,fvj->fvi", np.asarray(clip.tangent_frames, dtype=np.float64), normals)
+    return normals
+
+
+def vat_textures(clip, *, space: str = "object", max_width: int = DEFAULT_MAX_WIDTH):
+    """(offsets (H, W, 4) float16, normals (H, W, 4) float16, layout) of a clip; no files.
+
+    Offsets RGB [m]: ``clip.offsets`` for space "object", ``clip.tangent_offsets`` for "tangent";
+    normals RGB: :func:`frame_normals`. Image row 0 is frame 0's first row.
+    """
+    if space not in SPACES:
+        raise ConfigError("--vat-space", "be object or tangent", space)
+    F, V = clip.offsets.shape[:2]
+    layout = vat_layout(V, F, max_width=max_width)
+    offsets = clip.offsets if space == "object" else clip.tangent_offsets
+    return _pack(np.asarray(offsets), layout), _pack(frame_normals(clip, space), layout), layout
+
+
+def _bounds(texture: np.ndarray, layout: VatLayout) -> tuple[list[float], list[float]]:
+    used = texture.reshape(layout.frame_count, -1, 4)[:, :layout.vertex_count, :3].astype(np.float64)
+    return used.min(axis=(0, 1)).tolist(), used.max(axis=(0, 1)).tolist()
+
+
+def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarray) -> dict:
+    """vat.json's content: SideFX Labs VAT 3.0 legacy keys, then tidal's.
+
+    Bounds [m] are of the offsets texture's stored (half-float) RGB over all used texels;
+    ``position_bounds_m`` are of rest + offset over the loop, in object space (culling bounds).
+    """
+    lo, hi = _bounds(offsets_texture, layout)
+    positions = np.asarray(clip.rest_points)[None] + np.asarray(clip.offsets)
+    name = str((clip.meta.get("style") or {}).get("name", "breath")) if isinstance(clip.meta, Mapping) else "breath"
+    return {
+        "Name": name,
+        "Frame Count": layout.frame_count,
+        "Houdini FPS": float(clip.fps),
+        "Bound Min X": lo[0], "Bound Min Y": lo[1], "Bound Min Z": lo[2],
+        "Bound Max X": hi[0], "Bound Max Y": hi[1], "Bound Max Z": hi[2],
+        "Two Position Textures": 0,
+        "Axis System": AXIS_SYSTEM,
+        "format": VAT_FORMAT,
+        "space": space,
+        "rest": REST_POSE,
+        "loop": True,
+        "fps": float(clip.fps),
+        "period_s": float(clip.period_s),
+        "units": "m",
+        "layout": layout.as_dict(),
+        "filtering_required": FILTERING,
+        "lookup_uv": {
+            "bottom-left": "u = (i mod W + 0.5) / W, v = 1 - (floor(i / W) + 0.5) / H",
+            "top-left": "u = (i mod W + 0.5) / W, v = (floor(i / W) + 0.5) / H",
+            "frame": "texel row = f * rows_per_frame + floor(i / W), frame 0 at the top",
+            "uv_sets": {"mesh.glb": "TEXCOORD_1 (top-left)", "mesh.usda": "primvars:st1 (bottom-left)"},
+        },
+        "textures": {
+            "offsets.exr": f"RGB offset from the rest shape [m] ({_space_text(space)}), A = 1 (0 unused)",
+            "normals.exr": f"RGB unit normal ({_space_text(space)}), A = 1 (0 unused)",
+        },
+        "position_bounds_m": {"min": np.round(positions.min(axis=(0, 1)), 9).tolist(),
+                              "max": np.round(positions.max(axis=(0, 1)), 9).tolist()},
+    }
+
+
+def _space_text(space: str) -> str:
+    return ("rest-frame axes" if space == "object"
+            else "along the vertex's rest tangent frame (T, B, N), B = N x T")
+
+
+def _write_exr(path: Path, texture: np.ndarray, attributes: Mapping[str, str]) -> None:
+    """Write (H, W, 4) float16 as an RGBA half, ZIP, scanline EXR with string attributes."""
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "lineOrder": OpenEXR.INCREASING_Y}
+    header.update({k: str(v) for k, v in attributes.items()})
+    with OpenEXR.File(header, {"RGBA": np.ascontiguousarray(texture, dtype=np.float16)}) as exr:
+        exr.write(str(path))
+
+
+def _exr_attributes(meta: dict, content: str) -> dict[str, str]:
+    return {
+        "tidal.format": VAT_FORMAT,
+        "tidal.content": content,
+        "tidal.channels": meta["textures"][f"{content}.exr"],
+        "tidal.space": meta["space"],
+        "tidal.rest": meta["rest"],
+        "tidal.loop": "true",
+        "tidal.units": "m",
+        "tidal.fps": repr(meta["fps"]),
+        "tidal.frameCount": str(meta["Frame Count"]),
+        "tidal.layout": json.dumps(meta["layout"], sort_keys=True),
+        "tidal.filtering": FILTERING,
+    }
+
+
+def write_vat(clip, folder: str | Path, *, space: str = "object",
+              max_width: int = DEFAULT_MAX_WIDTH) -> dict[str, Path]:
+    """Write ``folder/vat/``: offsets.exr, normals.exr, vat.json, mesh.glb and mesh.usda.
+
+    ``clip`` a BreathClip; ``space`` "object" (offsets in the rest frame) or "tangent" (along each
+    vertex's rest tangent frame, for meshes skinned before the offsets are added); ``max_width``
+    [texels] in [1, 8192]. Returns {"offsets", "normals", "json", "mesh_glb", "mesh_usda"} → path.
+    The same clip and options give the same bytes.
+    """
+    offsets_tex, normals_tex, layout = vat_textures(clip, space=space, max_width=max_width)
+    meta = vat_metadata(clip, layout, space, offsets_tex)
+    out = Path(folder) / "vat"
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"offsets": out / "offsets.exr", "normals": out / "normals.exr", "json": out / "vat.json",
+             "mesh_glb": out / "mesh.glb", "mesh_usda": out / "mesh.usda"}
+    _write_exr(paths["offsets"], offsets_tex, _exr_attributes(meta, "offsets"))
+    _write_exr(paths["normals"], normals_tex, _exr_attributes(meta, "normals"))
+    paths["json"].write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    _write_meshes(clip, layout, paths)
+    return paths
+
+
+def _write_meshes(clip, layout: VatLayout, paths: Mapping[str, Path]) -> None:
+    """The rest mesh with the lookup UVs as its second UV set: glTF TEXCOORD_1 (stored top-left) and
+    USD primvars:st1 (bottom-left)."""
+    from exporters.gltf import write_static_mesh_glb
+    from exporters.usd import write_static_mesh
+
+    args = (layout.vertex_count, layout.width, layout.rows_per_frame, layout.frame_count)
+    uv = np.asarray(clip.uv, dtype=np.float64)
+    points = np.asarray(clip.rest_points, dtype=np.float64)
+    normals = np.asarray(clip.rest_normals, dtype=np.float64)
+    faces = np.asarray(clip.faces)
+    lookup = vat_lookup_uv(*args, origin="bottom-left")
+    # the glTF writer takes bottom-left UVs and stores glTF's top-left (u, 1 - v) itself, so
+    # TEXCOORD_1 holds v = (floor(i / W) + 0.5) / H
+    write_static_mesh_glb(paths["mesh_glb"], points, normals, faces, uv, lookup)
+    write_static_mesh(paths["mesh_usda"], points, normals, faces, {"st": uv, "st1": lookup})
+
+
+# --------------------------------------------------------------------------------------------
+# The decoder: the reference shaders' arithmetic in numpy (float32, like the GPU)
+# --------------------------------------------------------------------------------------------
+
+def _glsl_mod(x: np.float32, y: np.float32) -> np.float32:
+    """GLSL mod: x - y floor(x / y) (non-negative for positive y, unlike HLSL fmod)."""
+    return np.float32(x - y * np.floor(x / y))
+
+
+def _texel_uv(lookup_uv: np.ndarray, frame: np.float32, rows_per_frame: np.float32,
+              frame_count: np.float32, origin: str) -> np.ndarray:
+    """tidal_vat_texel_uv: the lookup UV moved to ``frame`` (an integer-valued float), re-centred."""
+    height = np.float32(rows_per_frame * frame_count)
+    u, v = lookup_uv[:, 0], lookup_uv[:, 1]
+    if origin == "top-left":
+        row = np.floor(v * height) + frame * rows_per_frame
+        v = (row + np.float32(0.5)) / height
+    else:
+        row = np.floor((np.float32(1.0) - v) * height) + frame * rows_per_frame
+        v = np.float32(1.0) - (row + np.float32(0.5)) / height
+    return np.stack([u, v], axis=-1).astype(np.float32)
+
+
+def _sample_point(texture: np.ndarray, uv: np.ndarray, origin: str) -> np.ndarray:
+    """Nearest-texel sample (clamp to edge) at ``uv`` (N, 2) → (N, 4) float32.
+
+    Bottom-left origin: the image's top row (row 0) is at v = 1, as engines that use that origin
+    load it; top-left origin: row 0 is at v = 0.
+    """
+    H, W = texture.shape[:2]
+    column = np.clip(np.floor(uv[:, 0] * np.float32(W)), 0, W - 1).astype(np.int64)
+    j = np.clip(np.floor(uv[:, 1] * np.float32(H)), 0, H - 1).astype(np.int64)
+    row = j if origin == "top-left" else H - 1 - j
+    return texture[row, column].astype(np.float32)
+
+
+def decode_vat(texture_rgba: np.ndarray, layout: VatLayout | Mapping, frame: float, *,
+               origin: str = "bottom-left", normalize: bool = False,
+               lookup_uv: np.ndarray | None = None) -> np.ndarray:
+    """Per-vertex values (V, 3) float32 at ``frame`` (any real; the loop wraps), as the shader computes.
+
+    ``texture_rgba`` (H, W, 4) as read from offsets.exr or normals.exr (image row 0 = top);
+    ``layout`` a VatLayout or vat.json's "layout"; ``origin`` of the lookup UVs (the mesh's UV set).
+    Steps, in float32: frame = mod(frame, F); f0 = floor(frame); f1 = mod(f0 + 1, F); t = frame - f0;
+    each vertex's lookup UV (``lookup_uv`` (V, 2) with that origin, e.g. read from a mesh's second
+    UV set; by default :func:`vat_lookup_uv`) is moved to f0 and f1 (row = floor of the lookup row
+    + f R, re-centred), point-sampled, and mixed: a (1 - t) + b t. ``normalize`` renormalises the
+    mixed RGB (the normals texture).
+    """
+    layout = VatLayout.from_mapping(layout)
+    if origin not in ORIGINS:
+        raise ConfigError("origin", "be bottom-left or top-left", origin)
+    texture = np.asarray(texture_rgba)
+    if texture.shape != (layout.height, layout.width, 4):
+        raise ConfigError("texture_rgba", f"have shape {(layout.height, layout.width, 4)} (the layout)",
+                          texture.shape)
+    if not math.isfinite(float(frame)):
+        raise ConfigError("frame", "be finite", frame)
+    if lookup_uv is None:
+        lookup_uv = vat_lookup_uv(layout.vertex_count, layout.width, layout.rows_per_frame,
+                                  layout.frame_count, origin=origin)
+    lookup = np.asarray(lookup_uv, dtype=np.float32)
+    if lookup.shape != (layout.vertex_count, 2):
+        raise ConfigError("lookup_uv", f"have shape {(layout.vertex_count, 2)} (the layout)", lookup.shape)
+    frame_count = np.float32(layout.frame_count)
+    rows = np.float32(layout.rows_per_frame)
+    f = _glsl_mod(np.float32(frame), frame_count)
+    f0 = np.float32(np.floor(f))
+    f1 = _glsl_mod(np.float32(f0 + np.float32(1.0)), frame_count)
+    t = np.float32(f - f0)
+    a = _sample_point(texture, _texel_uv(lookup, f0, rows, frame_count, origin), origin)[:, :3]
+    b = _sample_point(texture, _texel_uv(lookup, f1, rows, frame_count, origin), origin)[:, :3]
+    mixed = a * (np.float32(1.0) - t) + b * t
+    if normalize:
+        mixed = mixed / np.linalg.norm(mixed, axis=-1, keepdims=True).astype(np.float32)
+    return mixed.astype(np.float32)
