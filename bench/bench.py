@@ -42,6 +42,9 @@ skin_fit_batched_s, skin_fit_geomdl_per_frame_s, skin_fit_speedup_vs_geomdl
 skin_stage_s, skin_stage_frames, skin_vertices
     The whole skin stage (secondary layer, trace, fit, fat, loop, basis) on a 30 s casual recording
     at 30 fps.
+export_usd_s, export_usd_mb, export_vat_s, export_vat_mb, export_gltf_s, export_gltf_mb, export_stage_s
+    Each exporter on that clip (USD: breath.usda and the point cache; VAT: textures, JSON and the two
+    meshes; glTF: breath.glb), its wall time and the size of its files.
 
 Every micro-timing is the best (minimum) of 5 repetitions, measured with ``time.perf_counter``.
 Values are printed with 4 significant digits.
@@ -274,6 +277,7 @@ def skin_lines(model, style) -> list[tuple[str, str]]:
     started = time.perf_counter()
     result = make_skin(recording, cfg)
     stage_s = time.perf_counter() - started
+    export = export_lines(result.clip)
     return [
         ("skin_fit_batched_s", fmt(fit["skin_fit_batched_s"])),
         ("skin_fit_geomdl_per_frame_s", fmt(fit["skin_fit_geomdl_per_frame_s"])),
@@ -283,7 +287,36 @@ def skin_lines(model, style) -> list[tuple[str, str]]:
         ("skin_stage_s", fmt(stage_s)),
         ("skin_stage_frames", str(result.skin.frames.shape[0])),
         ("skin_vertices", str(result.skin.frames.shape[1])),
+        *export,
     ]
+
+
+def export_lines(clip) -> list[tuple[str, str]]:
+    """Time of each exporter on the casual clip, and the size of what it writes [MB]."""
+    import tempfile
+
+    from exporters.gltf import write_gltf
+    from exporters.usd import write_point_cache, write_usd
+    from exporters.vat import write_vat
+
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        jobs = {
+            "usd": lambda: [write_usd(clip, folder / "breath.usda"), write_point_cache(clip, folder / "breath_points.usdc")],
+            "vat": lambda: list(write_vat(clip, folder).values()),
+            "gltf": lambda: [write_gltf(clip, folder / "breath.glb")],
+        }
+        total = 0.0
+        for name, job in jobs.items():
+            started = time.perf_counter()
+            files = job()
+            seconds = time.perf_counter() - started
+            total += seconds
+            out.append((f"export_{name}_s", fmt(seconds)))
+            out.append((f"export_{name}_mb", fmt(sum(Path(p).stat().st_size for p in files) / 1e6)))
+        out.append(("export_stage_s", fmt(total)))
+    return out
 
 
 if __name__ == "__main__":

@@ -263,18 +263,28 @@ def write_gltf(clip: Any, path: str | Path) -> Path:
 
 
 def write_static_mesh_glb(path: str | Path, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
-                          uv0: np.ndarray, uv1: np.ndarray | None = None) -> Path:
+                          uv0: np.ndarray, uv1: np.ndarray | None = None,
+                          tangents: np.ndarray | None = None) -> Path:
     """Write one static triangle mesh as a binary glTF file at ``path``; returns ``path``.
 
     points (V, 3) [m]; normals (V, 3); faces (M, 3) vertex indices in [0, V); uv0 (V, 2) and the
     optional uv1 (V, 2) with a bottom-left origin (v = 0 at the bottom, as in USD ``st``), stored
-    as TEXCOORD_0 and TEXCOORD_1 in glTF's top-left origin, (u, 1 - v). Raises ConfigError naming
-    the argument (``points``, ``normals``, ``faces``, ``uv0``, ``uv1``) for bad input.
+    as TEXCOORD_0 and TEXCOORD_1 in glTF's top-left origin, (u, 1 - v). tangents (V, 3), optional:
+    unit tangents stored as TANGENT with w = +1 (bitangent = normal x tangent), so engines use the
+    frames the offsets were expressed in instead of generating their own. Raises ConfigError naming
+    the argument (``points``, ``normals``, ``faces``, ``uv0``, ``uv1``, ``tangents``) for bad input.
     """
     uvs = {"uv0": uv0} if uv1 is None else {"uv0": uv0, "uv1": uv1}
     points, normals, faces, checked = _mesh_arrays(points, normals, faces, uvs)
     builder = _Builder()
     primitive = _static_primitive(builder, points, normals, faces, list(checked.values()))
+    if tangents is not None:
+        t = np.asarray(tangents, dtype=np.float64)
+        if t.shape != points.shape or not np.all(np.isfinite(t)):
+            raise ConfigError("tangents", f"be finite with shape {points.shape}", t.shape)
+        t = t / np.linalg.norm(t, axis=1, keepdims=True)
+        primitive.attributes.TANGENT = builder.vertex(np.concatenate([t, np.ones((len(t), 1))], axis=1),
+                                                      pygltflib.VEC4)
     builder.gltf.meshes = [pygltflib.Mesh(name="mesh", primitives=[primitive])]
     builder.gltf.nodes = [pygltflib.Node(name="mesh", mesh=0)]
     builder.gltf.scenes = [pygltflib.Scene(nodes=[0])]

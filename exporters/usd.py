@@ -438,14 +438,16 @@ def write_point_cache(clip: BreathClip, path, *, units: str = "m") -> Path:
 
 
 def write_static_mesh(path, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
-                      uv_sets: dict[str, np.ndarray], *, units: str = "m", name: str = "Mesh") -> Path:
+                      uv_sets: dict[str, np.ndarray], *, units: str = "m", name: str = "Mesh",
+                      tangents: np.ndarray | None = None) -> Path:
     """Write one static triangle mesh with several UV sets; return ``path``.
 
     ``path``: a file ending in .usda / .usdc / .usd. points (V, 3) [m] (scaled by ``units``);
     normals (V, 3) (renormalised); faces (M, 3) vertex indices; uv_sets: primvar name → (V, 2),
     each written as a texCoord2f primvar with vertex interpolation in the dict's order (e.g.
     {"st": uv, "st1": lookup_uv}). ``name``: the mesh prim, /name, which is the default prim.
-    Stage metadata: upAxis Y, metersPerUnit, defaultPrim; no time codes.
+    Stage metadata: upAxis Y, metersPerUnit, defaultPrim; no time codes. tangents (V, 3), optional:
+    unit tangents as ``primvars:tangents`` (vertex), bitangent = normal x tangent.
 
     Raises ConfigError naming the argument for a bad shape, index, name, unit or path.
     """
@@ -471,5 +473,10 @@ def write_static_mesh(path, points: np.ndarray, normals: np.ndarray, faces: np.n
     stage = _new_stage(scale)
     mesh = _define_mesh(stage, Sdf.Path.absoluteRootPath.AppendChild(name), points * scale,
                         _unit_normals(normals), faces, checked_uvs)
+    if tangents is not None:
+        tangents = _finite_array(tangents, "tangents", (vertex_count, 3), f"({vertex_count}, 3) to match points")
+        primvar = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("tangents", Sdf.ValueTypeNames.Float3Array,
+                                                          UsdGeom.Tokens.vertex)
+        primvar.Set(_vec3f(_unit_normals(tangents)))
     _set_root(stage, mesh.GetPrim(), None)
     return _export(stage, target)

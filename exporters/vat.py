@@ -289,7 +289,7 @@ def write_vat(clip, folder: str | Path, *, space: str = "object",
 
 def _write_meshes(clip, layout: VatLayout, paths: Mapping[str, Path]) -> None:
     """The rest mesh with the lookup UVs as its second UV set: glTF TEXCOORD_1 (stored top-left) and
-    USD primvars:st1 (bottom-left)."""
+    USD primvars:st1 (bottom-left), and the rest tangents (glTF TANGENT, USD primvars:tangents)."""
     from exporters.gltf import write_static_mesh_glb
     from exporters.usd import write_static_mesh
 
@@ -301,8 +301,10 @@ def _write_meshes(clip, layout: VatLayout, paths: Mapping[str, Path]) -> None:
     lookup = vat_lookup_uv(*args, origin="bottom-left")
     # the glTF writer takes bottom-left UVs and stores glTF's top-left (u, 1 - v) itself, so
     # TEXCOORD_1 holds v = (floor(i / W) + 0.5) / H
-    write_static_mesh_glb(paths["mesh_glb"], points, normals, faces, uv, lookup)
-    write_static_mesh(paths["mesh_usda"], points, normals, faces, {"st": uv, "st1": lookup})
+    # the rest tangent frames the tangent-space offsets are expressed in (row 0: the tangent)
+    tangents = np.asarray(clip.tangent_frames, dtype=np.float64)[:, 0]
+    write_static_mesh_glb(paths["mesh_glb"], points, normals, faces, uv, lookup, tangents=tangents)
+    write_static_mesh(paths["mesh_usda"], points, normals, faces, {"st": uv, "st1": lookup}, tangents=tangents)
 
 
 # --------------------------------------------------------------------------------------------

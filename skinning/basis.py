@@ -118,3 +118,20 @@ def reconstruct(basis: np.ndarray, weights: np.ndarray) -> np.ndarray:
     count, vertex_count, _ = basis.shape
     flat = weights @ basis.reshape(count, 3 * vertex_count)
     return flat.reshape(weights.shape[0], vertex_count, 3)
+
+
+def as_blend_shapes(basis: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rescale a basis into blend shapes: each shape becomes the offset at full weight.
+
+    Shape k is multiplied by s_k = the weight of largest magnitude over the frames (its sign
+    included) and its weights divided by s_k, so weights @ shapes is unchanged while every shape's
+    weights peak at exactly +1 and stay in [-1, 1]. Animation tools expect weights of that size
+    (some clamp them to [0, 1] or [0, 100 %]); the shapes then carry the metres.
+    Returns (shapes (K, V, 3) [m], weights (n, K), dimensionless).
+    """
+    basis = np.asarray(basis, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    peak_index = np.argmax(np.abs(weights), axis=0)
+    peak = weights[peak_index, np.arange(weights.shape[1])]
+    peak = np.where(peak == 0.0, 1.0, peak)  # a shape never used keeps its scale
+    return basis * peak[:, None, None], weights / peak[None, :]

@@ -82,7 +82,8 @@ class BreathClip:
     normal_offsets (F, V, 3): per-frame unit normal minus rest normal;
     tangent_frames (V, 3, 3): rows (tangent, bitangent, normal) at rest;
     tangent_offsets (F, V, 3) [m]: offsets along those rows (for vertex textures after skinning);
-    basis (K, V, 3) [m] and weights (F, K): offsets ≈ weights @ basis within basis_max_error_m;
+    basis (K, V, 3) [m] and weights (F, K): offsets ≈ weights @ basis within basis_max_error_m; each
+    basis shape is the offset at full weight, and its weights peak at exactly 1 (range [-1, 1]);
     lung_volume_l (F,); fps; period_s; loop_seam_mm; meta: style, rows, columns, source, skin config.
     """
 

@@ -25,7 +25,7 @@ from sim.recording import Recording
 from sim.secondary import simulate_secondary
 from sim.validate import ConfigError
 
-from .basis import pca_basis
+from .basis import as_blend_shapes, pca_basis
 from .clip import BreathClip, SkinFrames
 from .fat import FatLayer, grid_faces, grid_uv, offset_surface, thickness_map, with_seam
 from .nurbs import SurfaceFitter, SurfaceLayout, normals as surface_normals
@@ -170,6 +170,7 @@ def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
     lung = np.interp(t_out, t_rec, recording.lung_volume_l)
     loop = make_loop(verts, normals_flat, du_flat, t_out, lung, style.period_s, cfg.fps)
     basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
+    basis, weights = as_blend_shapes(basis, weights)
 
     meta = {"style": style.to_mapping(), "rows": cfg.v_resolution, "columns": cfg.u_resolution,
             "skin_config": cfg.source, "t_start_s": loop.t_start,

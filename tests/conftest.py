@@ -1,7 +1,8 @@
 """Shared fixtures: breath clips for the exporters' tests.
 
-``tiny_clip``: a synthetic BreathClip (a 5 x 8 grid cylinder breathing with two shapes, 12 frames) —
-small enough for golden files. ``casual_clip``: the real pipeline's clip of a calm breath (simulate
+``tiny_clip``: a synthetic BreathClip (a 5 x 8 grid cylinder breathing with two analytic shapes,
+12 frames) — small enough for golden files, and free of SVD rounding so its bytes are the same on
+every machine. ``casual_clip``: the real pipeline's clip of a calm breath (simulate
 30 s at 30 fps, then the skin stage), made once per test session.
 """
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinning.basis import pca_basis
 from skinning.clip import BreathClip
 from skinning.fat import grid_faces, grid_uv, with_seam
 from skinning.offsets import tangent_frames, to_tangent_space
@@ -33,15 +33,16 @@ def make_tiny_clip(rows: int = 5, columns: int = 8, frames: int = 12, fps: float
     breath = 0.5 * (1 - np.cos(2 * np.pi * phase))            # 0 at rest, 1 mid-loop
     lift = np.sin(2 * np.pi * phase)            # a second shape, out of phase with the first
     height = rest[:, 1:2] / 0.5
-    offsets = (0.004 * breath[:, None, None] * normals[None] * (1.0 - height)[None]
-               + 0.002 * lift[:, None, None] * np.array([0.0, 1.0, 0.0]) * height[None])
+    # two analytic blend shapes with weights peaking at 1: no SVD, so the same bytes on any machine
+    shapes = np.stack([0.004 * normals * (1.0 - height), 0.002 * np.array([0.0, 1.0, 0.0]) * height])
+    weights = np.stack([breath, lift], axis=1)
+    offsets = breath[:, None, None] * shapes[0][None] + lift[:, None, None] * shapes[1][None]
     frames_tf = tangent_frames(normals, du)
-    basis, weights, err = pca_basis(offsets, max_error_m=1e-7)
     normal_offsets = np.zeros_like(offsets)
     return BreathClip(rest_points=rest, faces=grid_faces(rows, columns), uv=grid_uv(u, v), rest_normals=normals,
                       offsets=offsets, normal_offsets=normal_offsets, tangent_frames=frames_tf,
-                      tangent_offsets=to_tangent_space(offsets, frames_tf), basis=basis, weights=weights,
-                      basis_max_error_m=float(err), lung_volume_l=4.3 + 0.5 * breath, fps=fps,
+                      tangent_offsets=to_tangent_space(offsets, frames_tf), basis=shapes, weights=weights,
+                      basis_max_error_m=0.0, lung_volume_l=4.3 + 0.5 * breath, fps=fps,
                       period_s=frames / fps, loop_seam_mm=0.0,
                       meta={"style": {"name": "tiny"}, "rows": rows, "columns": columns})
 

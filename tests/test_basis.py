@@ -122,3 +122,16 @@ def test_bad_arguments_raise_config_error():
         pca_basis(offsets[..., :2])
     with pytest.raises(ConfigError, match="weights must have shape"):
         reconstruct(np.zeros((3, VERTICES, 3)), np.zeros((FRAMES, 2)))
+
+
+def test_blend_shapes_keep_the_reconstruction_and_peak_at_one():
+    from skinning.basis import as_blend_shapes
+
+    rng = np.random.default_rng(3)
+    offsets = rng.normal(scale=1e-3, size=(20, 30, 3))
+    offsets[0] = 0.0
+    basis, weights, _ = pca_basis(offsets, k=4)
+    shapes, scaled = as_blend_shapes(basis, weights)
+    assert np.allclose(reconstruct(shapes, scaled), reconstruct(basis, weights), atol=1e-15)
+    assert np.allclose(np.abs(scaled).max(axis=0), 1.0)
+    assert np.all(scaled[np.argmax(np.abs(scaled), axis=0), np.arange(4)] == 1.0)

@@ -287,3 +287,19 @@ def test_reference_shaders_state_the_texture_settings():
                        "TIDAL_VAT_TANGENT_SPACE", "floor((1.0 - ", "+ 0.5) / height"):
             assert needed in text, (name, needed)
     assert "#version 330" in (SHADERS / "tidal_vat.glsl").read_text()
+
+
+def test_vat_meshes_carry_the_rest_tangent_frames(tiny_clip, tmp_path):
+    """Tangent-space offsets need the same frames in the engine: the meshes store the tangents."""
+    from pxr import Usd, UsdGeom
+
+    paths = write_vat(tiny_clip, tmp_path, space="tangent")
+    stage = Usd.Stage.Open(str(paths["mesh_usda"]))
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    tangents = np.array(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("tangents").Get())
+    assert np.allclose(tangents, tiny_clip.tangent_frames[:, 0], atol=1e-6)
+    data = paths["mesh_glb"].read_bytes()
+    json_len = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20:20 + json_len])
+    attrs = gltf["meshes"][0]["primitives"][0]["attributes"]
+    assert "TANGENT" in attrs and gltf["accessors"][attrs["TANGENT"]]["type"] == "VEC4"
