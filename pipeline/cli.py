@@ -310,10 +310,13 @@ def _cmd_skin(args: argparse.Namespace) -> int:
         print(f"skin: {m['vertices']} vertices, loop of {m['frames']} frames at {skin_cfg.fps:g} fps "
               f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
               f"(largest error {m['basis_max_error_mm']:.3f} mm)")
+        calm = result.clip.meta["style"]["name"] == "casual"  # the physiology targets are for calm breath
         print(format_target_table([
-            ("upper-chest skin motion", f"{m['upper_chest_motion_mm']:.2f} mm", "2–6 mm (casual)", None),
-            ("abdomen outward motion", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
-                                       f"{m['abdomen_outward_lung_correlation']:.2f}", "outward on inhale", None),
+            ("upper-chest skin motion", f"{m['upper_chest_motion_mm']:.2f} mm", "2–6 mm (casual)",
+             2.0 <= m["upper_chest_motion_mm"] <= 6.0 if calm else None),
+            ("abdomen outward at the navel", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
+                                             f"{m['abdomen_outward_lung_correlation']:.2f}",
+             "moves out with the inhale (casual)", m["abdomen_outward_lung_correlation"] > 0.5 if calm else None),
             ("loop seam", f"{m['loop_seam_mm']:.4f} mm", "≤ 0.05 mm", m["loop_seam_mm"] <= 0.05)]))
         print(f"wrote {_written_list(out_folder, out.written)}")
     return EXIT_OK
