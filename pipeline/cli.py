@@ -322,19 +322,6 @@ def _cmd_skin(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load_recording(path: str) -> Any:
-    """A Recording from ``path``; a missing, foreign or incomplete file is bad input (exit 2)."""
-    from sim.recording import Recording
-
-    source = Path(path)
-    if not source.is_file():
-        raise ConfigError("--recording", "be an existing recording.npz file", path)
-    try:
-        return Recording.load_npz(source)
-    except (ValueError, OSError, KeyError) as err:
-        raise ConfigError("--recording", f"be a recording.npz of this version of tidal ({err})", path) from None
-
-
 EXPORT_FORMATS = ("usd", "vat", "gltf")
 EXPORT_MANIFEST = "export_manifest.json"  #: what tidal export wrote, with hashes: its files may be replaced
 
@@ -420,17 +407,27 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load_clip(path: str) -> Any:
-    """A BreathClip from ``path``; a missing, foreign or incomplete file is bad input (exit 2)."""
-    from skinning.clip import BreathClip
-
+def _load_npz_value(kind: type, path: str, flag: str, name: str) -> Any:
+    """``kind.load_npz(path)``; a missing, foreign or incomplete file is bad input (exit 2)."""
     source = Path(path)
     if not source.is_file():
-        raise ConfigError("--clip", "be an existing clip.npz file", path)
+        raise ConfigError(flag, f"be an existing {name} file", path)
     try:
-        return BreathClip.load_npz(source)
+        return kind.load_npz(source)
     except (ValueError, OSError, KeyError) as err:
-        raise ConfigError("--clip", f"be a clip.npz of this version of tidal ({err})", path) from None
+        raise ConfigError(flag, f"be a {name} of this version of tidal ({err})", path) from None
+
+
+def _load_recording(path: str) -> Any:
+    from sim.recording import Recording
+
+    return _load_npz_value(Recording, path, "--recording", "recording.npz")
+
+
+def _load_clip(path: str) -> Any:
+    from skinning.clip import BreathClip
+
+    return _load_npz_value(BreathClip, path, "--clip", "clip.npz")
 
 
 def _cmd_styles(args: argparse.Namespace) -> int:

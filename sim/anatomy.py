@@ -134,16 +134,7 @@ class AnatomyConfig:
             v.no_unknown_keys(gains, f"muscles.{group}", keys)
             for key in sorted(keys):
                 v.number(gains, key, f"muscles.{group}", lo=0.0)
-        return cls(data=_plain(data))
-
-
-def _plain(obj: Any) -> Any:
-    """Deep-copy a TOML mapping into plain dicts/lists (JSON-able, hashable by content)."""
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(x) for k, x in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(x) for x in obj]
-    return obj
+        return cls(data=v.plain(data))
 
 
 # --------------------------------------------------------------------------------------------

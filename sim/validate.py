@@ -119,5 +119,14 @@ def no_unknown_keys(table: Mapping[str, Any], prefix: str, known: set[str]) -> N
             raise ConfigError(field, "be a known key (" + ", ".join(sorted(known)) + ")", key)
 
 
+def plain(obj: Any) -> Any:
+    """Deep-copy a parsed TOML mapping into plain dicts and lists (JSON-able, comparable by content)."""
+    if isinstance(obj, Mapping):
+        return {str(k): plain(x) for k, x in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(x) for x in obj]
+    return obj
+
+
 def _fmt(x: float) -> str:
     return f"{x:g}"

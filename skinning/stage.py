@@ -82,15 +82,7 @@ class SkinConfig:
         fps = val.number(of, "fps", "offsets", 30.0, lo=1.0, hi=240.0)
         err = val.number(of, "max_basis_error_mm", "offsets", 0.1, lo=0.0, lo_open=True, hi=10.0)
         return cls(trace=trace, control_columns=cu, control_rows=cv, fat=fat, u_resolution=ur, v_resolution=vr,
-                   fps=fps, max_basis_error_mm=err, source=_plain(data))
-
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(x) for k, x in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(x) for x in obj]
-    return obj
+                   fps=fps, max_basis_error_mm=err, source=val.plain(data))
 
 
 @dataclass(frozen=True)
