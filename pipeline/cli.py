@@ -102,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                                           "--style says otherwise), skin it into a looping clip and "
                                           "export USD, EXR vertex textures and glTF, all into one folder.")
     _add_simulation_flags(run)
+    run.add_argument("--force", action="store_true", help="rerun every stage even when nothing changed")
     run.set_defaults(handler=_cmd_run)
 
     simulate = commands.add_parser("simulate", help="simulate one breath style or a test scenario",
@@ -180,22 +181,70 @@ def _add_simulation_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    # simulate → skin → export into one folder; each stage is the command of its name.
+    """simulate → skin → export into one folder, each stage skipped when its key is unchanged."""
+    from .stages import Manifest, stage_key
+
     args.scenario = None
-    status = _cmd_simulate(args)
-    if status != EXIT_OK:
-        return status
-    folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(config.load_style(
-        args.style, config.split_overrides(args.sets)[0]).name)
+    seconds = _positive("--seconds", DEFAULT_SECONDS if args.seconds is None else args.seconds)
+    fps = _positive("--fps", args.fps)
+    warmup = None if args.warmup is None else _non_negative("--warmup", args.warmup)
+    for item in args.sets:
+        config.parse_override(item)
+    style_sets, anatomy_sets = config.split_overrides(args.sets)
+    skin_sets = [s[len("skin."):] for s in anatomy_sets if s.startswith("skin.")]
+    anatomy_sets = [s for s in anatomy_sets if not s.startswith("skin.")]
+    style = config.load_style(args.style, style_sets)
+    anatomy = config.load_anatomy(args.anatomy, anatomy_sets)
+    skin_cfg = config.load_skin_config(None, skin_sets)
+    folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(style.name)
+    manifest = Manifest(folder)
     quiet = ["--quiet"] if args.quiet else []
-    skin_args = build_parser().parse_args(["skin", "--recording", str(folder / RECORDING_FILE),
-                                           "--out", str(folder), *quiet])
-    status = _cmd_skin(skin_args)
-    if status != EXIT_OK:
-        return status
-    export_args = build_parser().parse_args(["export", "--clip", str(folder / CLIP_FILE), "--out", str(folder),
-                                             *quiet])
-    return _cmd_export(export_args)
+    report = (lambda *_: None) if args.quiet else print
+
+    # ---- simulate
+    key = stage_key("simulate", {"style": style.to_mapping(), "anatomy": anatomy.data, "seconds": seconds,
+                                 "fps": fps, "warmup": warmup})
+    if args.force or not manifest.is_current("simulate", key):
+        manifest.forget("simulate")
+        sim_args = argparse.Namespace(**{**vars(args), "out": str(folder), "seconds": seconds,
+                                         "sets": [f"style.{s}" for s in style_sets] + anatomy_sets})
+        status = _cmd_simulate(sim_args)
+        if status != EXIT_OK:
+            return status
+        manifest.record("simulate", key, [folder / n for n in (RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE,
+                                                              RIBS_PLOT_FILE)])
+    else:
+        report(f"simulate: up to date in {folder.as_posix()}/ (skipped)")
+
+    # ---- skin
+    key = stage_key("skin", {"skin": skin_cfg.source}, {"recording": folder / RECORDING_FILE})
+    if args.force or not manifest.is_current("skin", key):
+        manifest.forget("skin")
+        skin_args = build_parser().parse_args(["skin", "--recording", str(folder / RECORDING_FILE),
+                                               "--out", str(folder), *[a for s in skin_sets for a in ("--set", s)],
+                                               *quiet])
+        status = _cmd_skin(skin_args)
+        if status != EXIT_OK:
+            return status
+        manifest.record("skin", key, [folder / n for n in (SKIN_FILE, CLIP_FILE, SKIN_PLOT_FILE, SKIN_NURBS_FILE,
+                                                          SKIN_METRICS_FILE)])
+    else:
+        report(f"skin: up to date in {folder.as_posix()}/ (skipped)")
+
+    # ---- export
+    key = stage_key("export", {"formats": list(EXPORT_FORMATS)}, {"clip": folder / CLIP_FILE})
+    if args.force or not manifest.is_current("export", key):
+        manifest.forget("export")
+        export_args = build_parser().parse_args(["export", "--clip", str(folder / CLIP_FILE), "--out", str(folder),
+                                                 *quiet])
+        status = _cmd_export(export_args)
+        if status != EXIT_OK:
+            return status
+        manifest.record("export", key, [folder / n for n in _export_targets(EXPORT_FORMATS, False)]
+                        + [folder / EXPORT_MANIFEST])
+    else:
+        report(f"export: up to date in {folder.as_posix()}/ (skipped)")
+    return EXIT_OK
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -323,7 +372,7 @@ def _cmd_skin(args: argparse.Namespace) -> int:
 
 
 EXPORT_FORMATS = ("usd", "vat", "gltf")
-EXPORT_MANIFEST = "export_manifest.json"  #: what tidal export wrote, with hashes: its files may be replaced
+EXPORT_MANIFEST = "export_manifest.json"  #: what tidal export wrote (with hashes): only those it replaces
 
 
 def _export_targets(formats: Sequence[str], binary_usd: bool) -> list[str]:
@@ -338,24 +387,23 @@ def _export_targets(formats: Sequence[str], binary_usd: bool) -> list[str]:
 
 
 def _check_not_foreign(folder: Path, names: Sequence[str]) -> None:
-    """Refuse to replace a file tidal did not write (listed, unchanged, in the folder's manifest)."""
-    import hashlib
+    """Refuse to replace a file tidal export did not write: one not listed in the folder's export
+    manifest (which is moved into place before the files it lists, so a run cut short still owns
+    what it had begun to write)."""
     import json
 
-    manifest = {}
+    listed = {}
     path = folder / EXPORT_MANIFEST
     if path.is_file():
         try:
-            manifest = json.loads(path.read_text()).get("files", {})
+            listed = json.loads(path.read_text()).get("files", {})
         except (ValueError, AttributeError):
-            manifest = {}
+            listed = {}
     for name in names:
         target = folder / name
-        if target.exists():
-            digest = hashlib.sha256(target.read_bytes()).hexdigest() if target.is_file() else None
-            if manifest.get(name) != digest:
-                raise ConfigError("--out", "not hold files tidal export did not write (move or delete it)",
-                                  target.as_posix())
+        if target.exists() and (name not in listed or not target.is_file()):
+            raise ConfigError("--out", "not hold files tidal export did not write (move or delete it)",
+                              target.as_posix())
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -374,7 +422,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     out_folder = Path(args.out) if args.out else Path(args.clip).parent
     names = _export_targets(formats, args.usd_binary)
     _check_not_foreign(out_folder, names)
-    with OutputDir(out_folder) as out:
+    with OutputDir(out_folder, publish_first=(EXPORT_MANIFEST,)) as out:
         from exporters import check_clip
 
         check_clip(clip)

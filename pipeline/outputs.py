@@ -40,8 +40,10 @@ class OutputDir:
     command writes a file of the same name, which then replaces them.
     """
 
-    def __init__(self, folder: str | Path, flag: str = "--out"):
+    def __init__(self, folder: str | Path, flag: str = "--out", publish_first: tuple[str, ...] = ()):
         self.folder = Path(folder)
+        # names moved into place before the others (a manifest that must list them first)
+        self.publish_first = tuple(publish_first)
         self.flag = flag  # names the folder in error messages
         self.written: list[Path] = []  #: final paths of the published files, after a success
         self._staging: Path | None = None
@@ -118,7 +120,9 @@ class OutputDir:
 
     def _publish(self) -> None:
         assert self._staging is not None
-        staged = sorted(p for p in self._staging.rglob("*") if p.is_file())
+        first = [self._staging / name for name in self.publish_first]
+        staged = [p for p in first if p.is_file()] + sorted(
+            p for p in self._staging.rglob("*") if p.is_file() and p not in first)
         for source in staged:
             target = self.folder / source.relative_to(self._staging)
             target.parent.mkdir(parents=True, exist_ok=True)

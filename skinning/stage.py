@@ -114,9 +114,11 @@ def check_recording(recording: Recording) -> tuple[BreathStyle, AnatomyConfig]:
             raise ConfigError("--recording", f"hold meta.{key} (made by this version's tidal simulate)",
                               "missing")
     style = BreathStyle.from_mapping(meta["style"])
-    if recording.frame_count < 4 or recording.time[-1] - recording.time[0] < style.period_s:
-        raise ConfigError("--recording", f"cover at least one whole breath ({style.period_s:g} s)",
-                          f"{recording.time[-1] - recording.time[0]:.2f} s")
+    span = recording.time[-1] - recording.time[0] if recording.frame_count else 0.0
+    if recording.frame_count < 4 or span < 2.0 * style.period_s:
+        # a whole breath from one end of exhale to the next always fits in two periods
+        raise ConfigError("--recording", f"cover at least two breaths ({2 * style.period_s:g} s) so a whole "
+                                         "one can be cut from it", f"{span:.2f} s")
     return style, AnatomyConfig.from_mapping(meta["anatomy"])
 
 
@@ -160,7 +162,10 @@ def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
 
     # ---- 5. the loop, offsets and basis ------------------------------------------------------------------
     lung = np.interp(t_out, t_rec, recording.lung_volume_l)
-    loop = make_loop(verts, normals_flat, du_flat, t_out, lung, style.period_s, cfg.fps)
+    try:
+        loop = make_loop(verts, normals_flat, du_flat, t_out, lung, style.period_s, cfg.fps)
+    except ValueError as err:   # the breath does not repeat within the recording
+        raise ConfigError("--recording", "hold a whole breath from one end of exhale to the next", str(err)) from None
     basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
     basis, weights = as_blend_shapes(basis, weights)
 
