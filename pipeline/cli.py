@@ -1,7 +1,9 @@
 """The ``tidal`` command line.
 
-Commands: ``tidal run`` (the default job: casual breath into ``out/casual/``), ``tidal simulate``
-(one style or one test scenario) and ``tidal styles`` (the shipped presets).
+Commands: ``tidal run`` (the default job: simulate, skin and export a style into ``out/<style>/``,
+cached per stage), ``tidal simulate`` (one style or one test scenario), ``tidal skin`` (a recording
+into a skin and a looping clip), ``tidal export`` (a clip into USD, EXR vertex textures and glTF),
+``tidal inspect`` (what a file is) and ``tidal styles`` (the shipped presets).
 
 Exit status: 0 on success; 2 on bad input (a flag, a config file, a config value, an output folder)
 with one line ``tidal: error: <field> must <rule>, got <value>`` on stderr and no files written;
@@ -148,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--quiet", action="store_true", help="print nothing on success")
     export.set_defaults(handler=_cmd_export)
 
+    inspect = commands.add_parser("inspect", help="summarise a file tidal wrote (npz, USD, EXR, glTF, JSON)")
+    inspect.add_argument("file", metavar="FILE")
+    inspect.set_defaults(handler=_cmd_inspect)
+
     styles = commands.add_parser("styles", help="list the breath-style presets and their values")
     styles.set_defaults(handler=_cmd_styles)
     return parser
@@ -195,6 +201,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     anatomy_sets = [s for s in anatomy_sets if not s.startswith("skin.")]
     style = config.load_style(args.style, style_sets)
     anatomy = config.load_anatomy(args.anatomy, anatomy_sets)
+    _check_recording_size(style, anatomy, seconds, fps)
     skin_cfg = config.load_skin_config(None, skin_sets)
     folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(style.name)
     manifest = Manifest(folder)
@@ -260,6 +267,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return _SCENARIOS[args.scenario](args, seconds, anatomy_sets)
 
     style = config.load_style(args.style, style_sets)
+    anatomy = config.load_anatomy(args.anatomy, anatomy_sets)
+    _check_recording_size(style, anatomy, seconds, fps)
     out_folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(style.name)
     with OutputDir(out_folder) as out:
         model = _build_model(args.anatomy, anatomy_sets)
@@ -386,19 +395,23 @@ def _export_targets(formats: Sequence[str], binary_usd: bool) -> list[str]:
     return names
 
 
+def _export_manifest_files(folder: Path) -> dict[str, str]:
+    """The files (name → SHA-256) an earlier tidal export recorded in ``folder``; {} when none."""
+    import json
+
+    path = folder / EXPORT_MANIFEST
+    try:
+        files = json.loads(path.read_text()).get("files", {}) if path.is_file() else {}
+    except (ValueError, AttributeError):
+        files = {}
+    return files if isinstance(files, dict) else {}
+
+
 def _check_not_foreign(folder: Path, names: Sequence[str]) -> None:
     """Refuse to replace a file tidal export did not write: one not listed in the folder's export
     manifest (which is moved into place before the files it lists, so a run cut short still owns
     what it had begun to write)."""
-    import json
-
-    listed = {}
-    path = folder / EXPORT_MANIFEST
-    if path.is_file():
-        try:
-            listed = json.loads(path.read_text()).get("files", {})
-        except (ValueError, AttributeError):
-            listed = {}
+    listed = _export_manifest_files(folder)
     for name in names:
         target = folder / name
         if target.exists() and (name not in listed or not target.is_file()):
@@ -445,9 +458,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
         missing = [n for n, p in staged.items() if not p.is_file()]
         if missing:
             raise CommandFailed(1, f"export did not write {', '.join(missing)}")
-        out.write_json(EXPORT_MANIFEST, {
-            "clip": Path(args.clip).name, "formats": formats,
-            "files": {n: hashlib.sha256(p.read_bytes()).hexdigest() for n, p in staged.items()}})
+        files = {n: d for n, d in _export_manifest_files(out_folder).items() if (out_folder / n).is_file()}
+        files.update({n: hashlib.sha256(p.read_bytes()).hexdigest() for n, p in staged.items()})
+        out.write_json(EXPORT_MANIFEST, {"clip": Path(args.clip).name, "formats": formats,
+                                         "files": dict(sorted(files.items()))})
     if not args.quiet:
         sizes = ", ".join(f"{n} {(out_folder / n).stat().st_size / 1e6:.2f} MB" for n in names)
         print(f"exported {clip.frame_count} frames, {clip.basis.shape[0]} shapes in {seconds:.2f} s: {sizes}")
@@ -478,6 +492,13 @@ def _load_clip(path: str) -> Any:
     return _load_npz_value(BreathClip, path, "--clip", "clip.npz")
 
 
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from .inspect import describe
+
+    print("\n".join(describe(args.file)))
+    return EXIT_OK
+
+
 def _cmd_styles(args: argparse.Namespace) -> int:
     styles = [config.load_style(name) for name in config.preset_names()]
     header = ("style", "rate [b/min]", "inhale:exhale", "diaphragm r", "intercostals r", "rectus r")
@@ -493,6 +514,17 @@ def _cmd_styles(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------
 # Helpers
+
+
+def _check_recording_size(style: Any, anatomy: Any, seconds: float, fps: float) -> None:
+    """Frames must land on simulation steps, and a recording must hold a whole breath to be measured."""
+    from sim.simulate import steps_per_frame
+
+    rate = 1.0 / float(anatomy.data["timestep"])
+    if fps > rate or steps_per_frame(1.0 / rate, fps) is None:
+        raise ConfigError("--fps", f"divide the simulation's step rate of {rate:g} Hz (e.g. 30, 60, 120)", fps)
+    if seconds + 1e-9 < style.period_s:
+        raise ConfigError("--seconds", f"cover at least one breath of {style.name} ({style.period_s:g} s)", seconds)
 
 
 def _positive(flag: str, value: float) -> float:

@@ -1,4 +1,4 @@
-"""Measurements of a Recording and the physiology targets they are judged against (DESIGN.md).
+"""Measurements of a Recording and the physiology targets they are judged against (README, "Measured").
 
 All cycle-based quantities use whole breaths: the recording starts at the start of an inhale (the
 warm-up lasts whole breaths), so breath c spans [c T, (c + 1) T) with T the style's period.
@@ -139,7 +139,7 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
 # ---- targets ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Target:
-    """One row of DESIGN.md's physiology table, as a check on metrics."""
+    """One row of the physiology targets, as a check on metrics."""
 
     quantity: str
     target: str
@@ -217,7 +217,7 @@ def target_rows(metrics: dict, baseline: dict | None = None) -> list[tuple[str, 
     """Rows (quantity, measured, target, met) of the targets that apply to metrics['style'].
 
     ``baseline`` is the casual style's metrics, needed by the panting and forced-exhale rows; without
-    it those rows report met = None (not judged).
+    it the forced-exhale row reports met = None (not judged) and the panting row judges its range only.
     """
     rows = []
     for t in TARGETS:

@@ -4,7 +4,7 @@ A second pass over a finished torso recording. The trunk's bones become MuJoCo m
 follow the recorded poses; on them hang, per side, a chain of a shoulder girdle (clavicle and
 scapula as one body, on a ball joint at the top of the sternum), an upper arm (ball joint at the
 shoulder) and a forearm (hinge at the elbow), in a seated rest pose with the arms at the sides and
-the forearms forward. About 50 "misc. shoulder" elements (Table 1) tie them to spine, ribs and
+the forearms forward. 52 "misc. shoulder" elements (Table 1's count) tie them to spine, ribs and
 sternum. Two pairs of volume-preserving soft bodies, the pectorals and the shoulders' bulk
 (trapezius and deltoid), are attached by zero-length springs; the shoulder bodies also have a few
 internal supports. The trunk never feels any of it.
@@ -22,8 +22,6 @@ from .recording import Recording
 from .simulate import SimulationDiverged
 from .soft import integrate_vertices, pressure_forces
 
-TIMESTEP = 1.0 / 720.0        #: s, as the torso
-GRAVITY = 9.81
 GIRDLE_MASS, UPPER_ARM_MASS, FOREARM_MASS = 1.4, 2.0, 1.6  #: kg per side (Dempster's segment tables)
 SOFT_MASS = {"pectoral": 0.4, "shoulder": 0.6}  #: kg per body
 SOFT_KAPPA = 2.0e5            #: Pa; volume kept within a fraction of a percent
@@ -95,7 +93,10 @@ def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
 
 
 def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryRecording:
-    """Run the secondary layer through a torso recording (one way: the trunk is prescribed)."""
+    """Run the secondary layer through a torso recording (one way: the trunk is prescribed).
+
+    It steps with the torso's own timestep and gravity."""
+    TIMESTEP, GRAVITY = model.timestep, model.gravity
     # ---- rest pose of the trunk: every bone's origin when the MJCF is at its rest configuration
     trunk = mujoco.MjModel.from_xml_string(model.mjcf)
     trunk_data = mujoco.MjData(trunk)
@@ -217,7 +218,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryReco
                 if k % 12 == 0:                 # internal supports from the girdle's inside
                     elements.append((("s", g), ("a", anchor(f"girdle_{tag}", 0.5 * (sc + acromion))),
                                      SUPPORT_KPE, ATTACH_B, False))
-        # misc. shoulder muscles (Table 1): about 25 per side, pulling only
+        # misc. shoulder muscles (Table 1): 26 per side, pulling only
         top_spine = np.array([0.0, sternum_top[1] + 0.08, -0.03])
         if name.startswith("shoulder"):
             continue
@@ -268,12 +269,13 @@ def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryReco
     mass = float(np.mean(np.concatenate(soft_mass)))   # equal masses per body differ little; see SOFT_MASS
     rest_volumes = [float(_volume(soft_rest_all, f)) for f in soft_faces_list]
     face_normals = [np.zeros((len(f), 3)) for f in soft_faces_list]
-    faces64 = [np.ascontiguousarray(f - 0, dtype=np.int64) for f in soft_faces_list]
+    faces64 = [np.ascontiguousarray(f, dtype=np.int64) for f in soft_faces_list]
     rootid = mj.body_rootid.astype(np.int64)
 
     # ---- the trunk's prescribed motion, interpolated to the step ------------------------------------
     times = recording.time
-    steps_per_frame = max(1, int(round((times[1] - times[0]) / TIMESTEP))) if len(times) > 1 else 1
+    # steps between each frame and the next, from the frames' own times (the last frame ends the run)
+    frame_steps = np.maximum(1, np.round(np.diff(times) / TIMESTEP).astype(int)) if len(times) > 1 else np.ones(0, int)
     rec_index = {n: recording.body_names.index(n) for n in names}
     settle_steps = int(round(SETTLE_S / TIMESTEP))
     out = {n: np.empty((len(times), c, 3), dtype=np.float32) for n, _, c in soft_offset}
@@ -322,9 +324,10 @@ def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryReco
             vol_err[n] = max(vol_err[n], abs(_volume(node_pos[A:], soft_faces_list[b]) / rest_volumes[b] - 1.0))
         arm_pos[k] = d.xpos[arm_ids]
         arm_quat[k] = d.xquat[arm_ids]
-        for s in range(steps_per_frame):
-            set_trunk(k, s / steps_per_frame)
-            step()
+        if k < len(frame_steps):
+            for s in range(frame_steps[k]):
+                set_trunk(k, s / frame_steps[k])
+                step()
     meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
     return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
                               arm_positions=arm_pos, arm_quaternions=arm_quat, volume_error_max=vol_err)

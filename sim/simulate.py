@@ -1,4 +1,4 @@
-"""The coupled step and the run loop (DESIGN.md, "Coupling").
+"""The coupled step and the run loop.
 
 Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``); one numba kernel reads the
 anchor points and velocities, computes every element force and the gut pressure, turns forces on
@@ -220,6 +220,13 @@ class Simulator:
             raise SimulationDiverged(t, f"group {group}", detail)
 
 
+def steps_per_frame(timestep: float, fps: float) -> int | None:
+    """Whole number of steps between frames at ``fps``, or None when frames would not land on steps."""
+    ratio = 1.0 / (fps * timestep)
+    steps = int(round(ratio))
+    return steps if steps >= 1 and abs(ratio - steps) < 1e-6 * ratio else None
+
+
 def default_warmup(style: BreathStyle) -> float:
     """Whole breaths lasting at least MIN_WARMUP_S [s]."""
     return math.ceil(MIN_WARMUP_S / style.period_s - 1e-9) * style.period_s
@@ -235,6 +242,8 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     """
     if seconds <= 0 or fps <= 0:
         raise ValueError("seconds and fps must be positive")
+    if steps_per_frame(model.timestep, fps) is None:
+        raise ValueError(f"fps must divide the step rate {1.0 / model.timestep:g} Hz, got {fps:g}")
     sim = Simulator(model, explicit_euler=explicit_euler)
     explicit_euler = sim.explicit
     state = sim.initial_state()

@@ -53,7 +53,8 @@ class SkinFrames:
 
     time (F,) [s]; frames (F, V, 3) [m]; normals (F, V, 3) unit; faces (M, 3) int32, outward;
     uv (V, 2) in [0, 1] (u around from the front midline, v from pelvis to neck); rows, columns:
-    the grid (V = rows x (columns + 1), the seam column duplicated); meta: style, fps, source.
+    the grid (V = rows x (columns + 1), the seam column duplicated); meta: style name, fps, rows,
+    columns.
     """
 
     time: np.ndarray
@@ -84,7 +85,9 @@ class BreathClip:
     tangent_offsets (F, V, 3) [m]: offsets along those rows (for vertex textures after skinning);
     basis (K, V, 3) [m] and weights (F, K): offsets ≈ weights @ basis within basis_max_error_m; each
     basis shape is the offset at full weight, and its weights peak at exactly 1 (range [-1, 1]);
-    lung_volume_l (F,); fps; period_s; loop_seam_mm; meta: style, rows, columns, source, skin config.
+    lung_volume_l (F,); fps: the playback rate, F / period_s, so F frames last exactly one breath;
+    period_s; loop_seam_mm; meta: style (its TOML mapping), rows, columns, skin_config, t_start_s
+    (where the loop starts in the recording), secondary_volume_error_max.
     """
 
     rest_points: np.ndarray

@@ -181,7 +181,10 @@ def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
                       normal_offsets=np.asarray(loop.normal_offsets), tangent_frames=np.asarray(loop.tangent_frames),
                       tangent_offsets=np.asarray(loop.tangent_offsets), basis=basis, weights=weights,
                       basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(loop.lung_volume_l),
-                      fps=float(cfg.fps), period_s=float(style.period_s), loop_seam_mm=float(loop.seam_mm),
+                      # the loop's frames are period / n apart: play them at that rate, so a breath
+                      # lasts exactly one period (= the requested fps when period x fps is whole)
+                      fps=float(loop.frame_count / style.period_s), period_s=float(style.period_s),
+                      loop_seam_mm=float(loop.seam_mm),
                       meta=meta)
     rest_ctrl = fitter.fit(trace[:1])[0]
     return SkinResult(skin=skin, clip=clip, rest_control_net=rest_ctrl, layout=layout, binding=binding,

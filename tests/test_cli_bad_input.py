@@ -16,7 +16,7 @@ from pipeline.cli import main
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 # Short, so that a case which wrongly slipped past validation fails fast instead of simulating long.
-SHORT_RUN = ["--seconds", "0.5"]
+SHORT_RUN = ["--seconds", "4"]
 
 
 def _style_toml(rate_bpm: str = "15.0", diaphragm_r: str = "0.85") -> str:
@@ -148,3 +148,16 @@ def test_real_process_exits_with_status_2_and_one_line(tmp_path):
     _assert_one_line_error(done.stderr, ["rate_bpm", "-3"])
     assert done.stdout == ""
     assert _files_under(out) == []
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["simulate", "--seconds", "2"], ["--seconds", "one breath", "2"]),
+    (["simulate", "--fps", "50"], ["--fps", "divide", "50"]),
+    (["simulate", "--fps", "1000"], ["--fps", "1000"]),
+    (["run", "--fps", "7"], ["--fps", "7"]),
+])
+def test_recording_sizes_are_checked_before_simulating(tmp_path, capsys, argv, words):
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out)]) == 2
+    _assert_one_line_error(capsys.readouterr().err, words)
+    assert not out.exists()

@@ -86,7 +86,7 @@ def test_a_user_style_file_runs(tmp_path, capsys):
 def test_divergence_is_reported_with_time_and_group_and_nothing_is_written(tmp_path, capsys):
     out = tmp_path / "blown"
     # a 5 ms step is far past the stiffest springs' stability limit
-    code, stdout, err = run(capsys, "simulate", "--seconds", "2", "--warmup", "0", "--set", "timestep=0.005",
+    code, stdout, err = run(capsys, "simulate", "--seconds", "4", "--fps", "40", "--warmup", "0", "--set", "timestep=0.005",
                             "--out", str(out), "--quiet")
     assert code == 3
     lines = err.strip().splitlines()
@@ -111,7 +111,7 @@ def test_divergence_prints_one_line_from_the_real_process(tmp_path):
     import sys
 
     out = tmp_path / "blown"
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--seconds", "1", "--warmup", "0",
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--seconds", "4", "--fps", "40", "--warmup", "0",
                            "--set", "timestep=0.005", "--out", str(out), "--quiet"],
                           capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert proc.returncode == 3

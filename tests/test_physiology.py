@@ -93,6 +93,6 @@ def test_the_papers_explicit_euler_agrees_at_a_small_step():
     style = load_style("casual")
     fine = build_torso(load(overrides=["timestep=0.0002"]))
     explicit = build_torso(load(overrides=["timestep=0.0002", 'integrator="explicit_euler"']))
-    vt = [compute_metrics(simulate(m, style, seconds=2 * style.period_s, fps=30.0, warmup_s=2 * style.period_s),
+    vt = [compute_metrics(simulate(m, style, seconds=2 * style.period_s, fps=50.0, warmup_s=2 * style.period_s),
                           m, style)["tidal_volume_l"] for m in (fine, explicit)]
     assert vt[1] == pytest.approx(vt[0], rel=0.02)
