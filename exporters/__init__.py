@@ -7,6 +7,20 @@ import numpy as np
 from sim.validate import ConfigError
 
 
+def shape_normal_offsets(weights: np.ndarray, normal_offsets: np.ndarray) -> np.ndarray:
+    """Per-shape normal offsets N (K, V, 3): the least-squares solution of weights @ N = normal_offsets.
+
+    weights (F, K), dimensionless (each shape's weights peak at 1); normal_offsets (F, V, 3): per
+    frame, unit normal minus rest normal. A renderer adds sum_k w_k N_k to the rest normal and
+    renormalises. Directions the weights never excite get the minimum-norm (zero) solution.
+    """
+    weights = np.asarray(weights, dtype=np.float64)
+    frames, vertices, _ = normal_offsets.shape
+    solution, *_ = np.linalg.lstsq(weights, np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1),
+                                   rcond=None)
+    return solution.reshape(weights.shape[1], vertices, 3)
+
+
 def check_clip(clip) -> None:
     """Raise ConfigError (field, rule, value) unless the clip's arrays agree with each other."""
     V = clip.rest_points.shape[0]

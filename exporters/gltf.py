@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pygltflib
 
+from exporters import shape_normal_offsets
 from sim.validate import ConfigError
 
 GLTF_FILE = "breath.glb"  #: the exporter's file name inside an export folder
@@ -197,16 +198,8 @@ def _write(path: str | Path, data: bytes) -> Path:
     return path
 
 
-def normal_deltas(weights: np.ndarray, normal_offsets: np.ndarray) -> np.ndarray:
-    """Per-shape normal deltas N (K, V, 3): the least-squares solution of weights @ N = normal_offsets.
-
-    weights (F, K) [m, as the clip's weights]; normal_offsets (F, V, 3) unit-normal differences.
-    A renderer adds Σ_k w_k N_k to the rest normal (and renormalises), so N is in 1/m.
-    """
-    frames, shapes = weights.shape
-    flat = normal_offsets.reshape(frames, -1)
-    solution, *_ = np.linalg.lstsq(weights, flat, rcond=None)
-    return solution.reshape(shapes, -1, 3)
+#: the glTF name of the per-shape normal offsets (NORMAL morph-target deltas)
+normal_deltas = shape_normal_offsets
 
 
 def _build_clip(clip: Any) -> _Builder:

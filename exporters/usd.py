@@ -34,6 +34,7 @@ from typing import Mapping
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
+from exporters import shape_normal_offsets
 from sim.validate import ConfigError
 from skinning.clip import BreathClip
 
@@ -307,16 +308,8 @@ def blend_shape_names(shape_count: int) -> list[str]:
     return [f"breath_{k:0{width}d}" for k in range(shape_count)]
 
 
-def normal_offsets_per_shape(weights: np.ndarray, normal_offsets: np.ndarray) -> np.ndarray:
-    """Least-squares per-shape normal offsets N (K, V, 3) with weights @ N ≈ normal_offsets.
-
-    weights (F, K) [m, as the basis carries none]; normal_offsets (F, V, 3) per-frame unit normal
-    minus rest normal. N has units 1/m so that weight x N is unitless. Directions the weights never
-    excite (rank-deficient weights) get the minimum-norm, i.e. zero, solution.
-    """
-    frame_count, vertex_count, _ = normal_offsets.shape
-    solution, *_ = np.linalg.lstsq(weights, normal_offsets.reshape(frame_count, 3 * vertex_count), rcond=None)
-    return solution.reshape(weights.shape[1], vertex_count, 3)
+#: kept under its old name for callers of this module
+normal_offsets_per_shape = shape_normal_offsets
 
 
 # --------------------------------------------------------------------------------------------

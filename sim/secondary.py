@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from .anatomy import signed_volume_np as _volume
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .model import TorsoModel
 from .recording import Recording
@@ -331,8 +332,3 @@ def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryReco
     meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
     return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
                               arm_positions=arm_pos, arm_quaternions=arm_quat, volume_error_max=vol_err)
-
-
-def _volume(points: np.ndarray, faces: np.ndarray) -> float:
-    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
