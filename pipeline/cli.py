@@ -105,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                                           "export USD, EXR vertex textures and glTF, all into one folder.")
     _add_simulation_flags(run)
     run.add_argument("--force", action="store_true", help="rerun every stage even when nothing changed")
+    # --style also takes "all": every preset, each into out/<style>/ (and --out names the root)
     run.set_defaults(handler=_cmd_run)
 
     simulate = commands.add_parser("simulate", help="simulate one breath style or a test scenario",
@@ -186,9 +187,31 @@ def _add_simulation_flags(parser: argparse.ArgumentParser) -> None:
 # Commands
 
 
+RUN_LOG_FILE = "run.log"
+ALL_STYLES = "all"
+
+
+class _Tee:
+    """Writes to the terminal (unless quiet) and to the run's log file."""
+
+    def __init__(self, stream, log, quiet: bool):
+        self.stream, self.log, self.quiet = stream, log, quiet
+
+    def write(self, text: str) -> int:
+        if not self.quiet:
+            self.stream.write(text)
+        self.log.write(text)
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+        self.log.flush()
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    """simulate → skin → export into one folder, each stage skipped when its key is unchanged."""
-    from .stages import Manifest, stage_key
+    """simulate → skin → export → report for one style (or every preset with --style all), each stage
+    skipped when its key is unchanged; a log of the run goes to <folder>/run.log."""
+    import contextlib
 
     args.scenario = None
     seconds = _positive("--seconds", DEFAULT_SECONDS if args.seconds is None else args.seconds)
@@ -196,24 +219,61 @@ def _cmd_run(args: argparse.Namespace) -> int:
     warmup = None if args.warmup is None else _non_negative("--warmup", args.warmup)
     for item in args.sets:
         config.parse_override(item)
-    style_sets, anatomy_sets = config.split_overrides(args.sets)
-    skin_sets = [s[len("skin."):] for s in anatomy_sets if s.startswith("skin.")]
-    anatomy_sets = [s for s in anatomy_sets if not s.startswith("skin.")]
-    style = config.load_style(args.style, style_sets)
-    anatomy = config.load_anatomy(args.anatomy, anatomy_sets)
-    _check_recording_size(style, anatomy, seconds, fps)
-    skin_cfg = config.load_skin_config(None, skin_sets)
-    folder = Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(style.name)
+    names = config.preset_names() if args.style == ALL_STYLES else [args.style]
+    root = Path(args.out) if args.out else DEFAULT_OUT_ROOT
+    plans = []
+    for name in names:   # check every style before running any
+        style_sets, anatomy_sets = config.split_overrides(args.sets)
+        skin_sets = [s[len("skin."):] for s in anatomy_sets if s.startswith("skin.")]
+        anatomy_sets = [s for s in anatomy_sets if not s.startswith("skin.")]
+        style = config.load_style(name, style_sets)
+        anatomy = config.load_anatomy(args.anatomy, anatomy_sets)
+        _check_recording_size(style, anatomy, seconds, fps)
+        if seconds < 2.0 * style.period_s + 1.0 / fps:   # the skin stage cuts a whole breath from two
+            raise ConfigError("--seconds", f"cover more than two breaths of {style.name} "
+                                           f"({2 * style.period_s:g} s) for the skin stage", seconds)
+        skin_cfg = config.load_skin_config(None, skin_sets)
+        single = args.style != ALL_STYLES and args.out
+        folder = Path(args.out) if single else root / _folder_name(style.name)
+        plans.append((name, style, anatomy, skin_cfg, style_sets, anatomy_sets, skin_sets, folder))
+    for plan in plans:
+        folder = plan[-1]
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / RUN_LOG_FILE, "a", encoding="utf-8") as log, \
+                contextlib.redirect_stdout(_Tee(sys.stdout, log, args.quiet)):
+            print(f"== tidal run: {plan[1].name} into {folder.as_posix()}/")
+            status = _run_stages(args, seconds, fps, warmup, *plan)
+        if status != EXIT_OK:
+            return status
+    volumes = [p[-1] / VOLUME_PLOT_FILE for p in plans]
+    if len(plans) > 1:
+        from sim.recording import Recording
+
+        from .plots import plot_volume
+
+        recordings = {p[1].name: Recording.load_npz(p[-1] / RECORDING_FILE) for p in plans}
+        combined = root / "volume_all_styles.png"
+        plot_volume(recordings, combined)
+        volumes = [combined] * len(plans)
+    for plan, volume in zip(plans, volumes):
+        status = _report_stage(args, plan[-1], volume)
+        if status != EXIT_OK:
+            return status
+    return EXIT_OK
+
+
+def _run_stages(args, seconds, fps, warmup, name, style, anatomy, skin_cfg, style_sets, anatomy_sets, skin_sets,
+                folder) -> int:
+    from .stages import Manifest, stage_key
+
     manifest = Manifest(folder)
     quiet = ["--quiet"] if args.quiet else []
-    report = (lambda *_: None) if args.quiet else print
 
-    # ---- simulate
     key = stage_key("simulate", {"style": style.to_mapping(), "anatomy": anatomy.data, "seconds": seconds,
                                  "fps": fps, "warmup": warmup})
     if args.force or not manifest.is_current("simulate", key):
         manifest.forget("simulate")
-        sim_args = argparse.Namespace(**{**vars(args), "out": str(folder), "seconds": seconds,
+        sim_args = argparse.Namespace(**{**vars(args), "style": name, "out": str(folder), "seconds": seconds,
                                          "sets": [f"style.{s}" for s in style_sets] + anatomy_sets})
         status = _cmd_simulate(sim_args)
         if status != EXIT_OK:
@@ -221,9 +281,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         manifest.record("simulate", key, [folder / n for n in (RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE,
                                                               RIBS_PLOT_FILE)])
     else:
-        report(f"simulate: up to date in {folder.as_posix()}/ (skipped)")
+        print("simulate: up to date (skipped)")
 
-    # ---- skin
     key = stage_key("skin", {"skin": skin_cfg.source}, {"recording": folder / RECORDING_FILE})
     if args.force or not manifest.is_current("skin", key):
         manifest.forget("skin")
@@ -236,9 +295,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         manifest.record("skin", key, [folder / n for n in (SKIN_FILE, CLIP_FILE, SKIN_PLOT_FILE, SKIN_NURBS_FILE,
                                                           SKIN_METRICS_FILE)])
     else:
-        report(f"skin: up to date in {folder.as_posix()}/ (skipped)")
+        print("skin: up to date (skipped)")
 
-    # ---- export
     key = stage_key("export", {"formats": list(EXPORT_FORMATS)}, {"clip": folder / CLIP_FILE})
     if args.force or not manifest.is_current("export", key):
         manifest.forget("export")
@@ -250,7 +308,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
         manifest.record("export", key, [folder / n for n in _export_targets(EXPORT_FORMATS, False)]
                         + [folder / EXPORT_MANIFEST])
     else:
-        report(f"export: up to date in {folder.as_posix()}/ (skipped)")
+        print("export: up to date (skipped)")
+    return EXIT_OK
+
+
+def _report_stage(args, folder: Path, volume_png: Path) -> int:
+    """report.html and torso.png, rebuilt when any picture or metric behind them changed."""
+    import json
+
+    from .report import REPORT_FILE, TORSO_PLOT_FILE, plot_torso, write_report
+    from .stages import Manifest, stage_key
+
+    manifest = Manifest(folder)
+    inputs = {"metrics": folder / METRICS_FILE, "skin_metrics": folder / SKIN_METRICS_FILE,
+              "clip": folder / CLIP_FILE, "volume": volume_png, "ribs": folder / RIBS_PLOT_FILE,
+              "skin_change": folder / SKIN_PLOT_FILE}
+    key = stage_key("report", {}, inputs)
+    if not args.force and manifest.is_current("report", key):
+        if not args.quiet:
+            print(f"report: up to date (skipped): {(folder / REPORT_FILE).as_posix()}")
+        return EXIT_OK
+    manifest.forget("report")
+    with OutputDir(folder) as out:
+        clip = _load_clip(str(folder / CLIP_FILE))
+        plot_torso(clip, out.path(TORSO_PLOT_FILE))
+        images = {"Lung volume over time (Fig. 6)": volume_png,
+                  "Rib rotations, right side (Fig. 9)": folder / RIBS_PLOT_FILE,
+                  "Skin cross-sections at four phases and the largest offsets (Fig. 8)": folder / SKIN_PLOT_FILE,
+                  "The torso at full exhale and full inhale, coloured by offset (Fig. 2)": out.path(TORSO_PLOT_FILE)}
+        write_report(folder, images, json.loads((folder / METRICS_FILE).read_text()),
+                     json.loads((folder / SKIN_METRICS_FILE).read_text()), out.path(REPORT_FILE))
+    manifest.record("report", key, [folder / TORSO_PLOT_FILE, folder / REPORT_FILE])
+    if not args.quiet:
+        print(f"report: {(folder / REPORT_FILE).as_posix()}")
     return EXIT_OK
 
 

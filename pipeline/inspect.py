@@ -96,7 +96,7 @@ def _exr(path: Path) -> list[str]:
     import OpenEXR
 
     with OpenEXR.File(str(path)) as exr:
-        header = exr.header()
+        header = dict(exr.header())  # the binding clears its dict when the file closes
         part = exr.parts[0]
         width, height = part.width(), part.height()
     lines = [f"{path.name}: OpenEXR, {width} x {height} texels, {header.get('compression')}"]

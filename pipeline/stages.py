@@ -24,6 +24,7 @@ STAGE_PACKAGES = {
     "simulate": ("sim",),
     "skin": ("sim", "skinning"),
     "export": ("skinning", "exporters"),
+    "report": ("pipeline",),
 }
 
 

@@ -38,7 +38,7 @@ class FatRegion:
 @dataclass(frozen=True)
 class FatLayer:
     mode: str = "mm"
-    thickness: float = 8.0
+    thickness: float = 3.0
     blend: float = 0.05
     regions: tuple[FatRegion, ...] = ()
 
@@ -48,7 +48,7 @@ class FatLayer:
         val.no_unknown_keys(data, "fat", {"mode", "thickness", "blend", "region"})
         mode = val.choice(data, "mode", "fat", MODES, "mm")
         limit = MAX_THICKNESS_MM if mode == "mm" else MAX_THICKNESS_PERCENT
-        thickness = val.number(data, "thickness", "fat", 8.0, lo=0.0, hi=limit)
+        thickness = val.number(data, "thickness", "fat", 3.0, lo=0.0, hi=limit)
         blend = val.number(data, "blend", "fat", 0.05, lo=0.0, hi=0.5)
         regions = []
         raw = data.get("region", [])

@@ -1,0 +1,103 @@
+"""The run report: ``out/<style>/report.html``, self-contained (every picture inline), and its PNGs.
+
+Pictures: lung volume over time (the paper's Fig. 6, every style of the run on one plot), rib
+rotations (Fig. 9), skin cross-sections (Fig. 8), and the torso at full exhale and full inhale
+coloured by offset magnitude (Fig. 2). Then the metrics against the physiology targets.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+import matplotlib.style
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+from .plots import FIGURE_DPI, PNG_METADATA
+
+TORSO_PLOT_FILE = "torso.png"
+REPORT_FILE = "report.html"
+VIEW_ELEVATION, VIEW_AZIMUTH = 10.0, -60.0   #: deg: from the front-left, slightly above
+
+
+def plot_torso(clip, path: str | Path) -> None:
+    """The skin at full exhale (the rest shape) and at full inhale, coloured by offset magnitude [mm]."""
+    inhale = int(np.argmax(clip.lung_volume_l))
+    magnitude = np.linalg.norm(clip.offsets, axis=2) * 1e3            # (F, V) mm
+    top = float(magnitude.max()) or 1.0
+    faces = np.asarray(clip.faces)
+    with matplotlib.style.context("default"):
+        figure = Figure(figsize=(10.0, 5.2), dpi=FIGURE_DPI, layout="constrained")
+        FigureCanvasAgg(figure)
+        cmap = matplotlib.colormaps["magma"]
+        for k, (frame, title) in enumerate(((0, "full exhale (rest)"), (inhale, "full inhale"))):
+            ax = figure.add_subplot(1, 2, k + 1, projection="3d")
+            points = clip.rest_points + clip.offsets[frame]
+            # plot as (x, z, y) so the torso stands up in matplotlib's z-up axes
+            tris = points[faces][:, :, [0, 2, 1]]
+            colour = cmap(magnitude[frame][faces].mean(axis=1) / top)
+            ax.add_collection3d(Poly3DCollection(tris, facecolors=colour, edgecolors="none"))
+            lo, hi = clip.rest_points.min(axis=0), clip.rest_points.max(axis=0)
+            half = 0.5 * float((hi - lo).max())
+            centre = 0.5 * (lo + hi)
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[2] - half, centre[2] + half)
+            ax.set_zlim(centre[1] - half, centre[1] + half)
+            ax.view_init(elev=VIEW_ELEVATION, azim=VIEW_AZIMUTH)
+            ax.set_axis_off()
+            ax.set_title(title)
+        mappable = matplotlib.cm.ScalarMappable(norm=matplotlib.colors.Normalize(0.0, top), cmap=cmap)
+        figure.colorbar(mappable, ax=figure.axes, shrink=0.6, label="offset from rest [mm]")
+        figure.savefig(path, format="png", dpi=FIGURE_DPI, metadata=PNG_METADATA)
+
+
+def _image(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}</figcaption></figure>'
+
+
+def write_report(folder: str | Path, images: Mapping[str, Path], metrics: dict, skin_metrics: dict,
+                 path: str | Path) -> None:
+    """A self-contained HTML page: the pictures (caption → PNG) and the metrics tables."""
+    rows = "".join(
+        f"<tr><td>{html.escape(t['quantity'])}</td><td>{html.escape(str(t['measured']))}</td>"
+        f"<td>{html.escape(t['target'])}</td><td class=\"{'met' if t['met'] else 'not' if t['met'] is False else ''}\">"
+        f"{'met' if t['met'] else 'NOT met' if t['met'] is False else '–'}</td></tr>"
+        for t in metrics.get("targets", []))
+    skin_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(_fmt(v))}</td></tr>"
+                        for k, v in sorted(skin_metrics.items()))
+    style = html.escape(str(metrics.get("style", "")))
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>tidal: {style}</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }}
+img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} figcaption {{ color: #555; font-size: 0.9em; }}
+table {{ border-collapse: collapse; margin: 1em 0; }} td, th {{ border: 1px solid #ccc; padding: 0.3em 0.6em; }}
+td.met {{ color: #060; font-weight: bold; }} td.not {{ color: #a00; font-weight: bold; }}
+</style></head><body>
+<h1>tidal: {style} breath</h1>
+<p>{metrics.get('sim_seconds', 0):.1f} s simulated at {metrics.get('real_time_factor', float('nan')):.1f}× real time;
+tidal volume {metrics.get('tidal_volume_l', float('nan')):.3f} L at {metrics.get('breath_rate_bpm', float('nan')):.2f} breaths per minute.</p>
+<h2>Physiology</h2>
+<table><tr><th>quantity</th><th>measured</th><th>target</th><th>verdict</th></tr>{rows}</table>
+<h2>Pictures</h2>
+{''.join(_image(p, caption) for caption, p in images.items())}
+<h2>Skin and clip</h2>
+<table><tr><th>metric</th><th>value</th></tr>{skin_rows}</table>
+</body></html>
+"""
+    Path(path).write_text(page, encoding="utf-8")
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True)
+    return str(value)
