@@ -316,6 +316,11 @@ def export_lines(clip) -> list[tuple[str, str]]:
             out.append((f"export_{name}_s", fmt(seconds)))
             out.append((f"export_{name}_mb", fmt(sum(Path(p).stat().st_size for p in files) / 1e6)))
         out.append(("export_stage_s", fmt(total)))
+        from pipeline.report import plot_torso
+
+        started = time.perf_counter()
+        plot_torso(clip, folder / "torso.png")
+        out.append(("report_torso_picture_s", fmt(time.perf_counter() - started)))
     return out
 
 

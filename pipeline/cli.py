@@ -446,7 +446,7 @@ def _cmd_skin(args: argparse.Namespace) -> int:
 
         check_recording(recording)
         started = time.perf_counter()
-        result = _unless_diverged(make_skin, recording, skin_cfg)
+        result = _unless_diverged(make_skin, recording, skin_cfg, progress=not args.quiet)
         metrics = dict(result.metrics, skin_stage_seconds=time.perf_counter() - started)
         result.skin.save_npz(out.path(SKIN_FILE))
         result.clip.save_npz(out.path(CLIP_FILE))

@@ -93,7 +93,7 @@ def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryRecording:
+def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool = False) -> SecondaryRecording:
     """Run the secondary layer through a torso recording (one way: the trunk is prescribed).
 
     It steps with the torso's own timestep and gravity."""
@@ -316,7 +316,11 @@ def simulate_secondary(model: TorsoModel, recording: Recording) -> SecondaryReco
     mujoco.mj_forward(mj, d)
     for _ in range(settle_steps):
         step()
-    for k in range(len(times)):
+    frames = range(len(times))
+    if progress:
+        from tqdm import tqdm
+        frames = tqdm(frames, unit="frame", desc="secondary layer", leave=False, mininterval=0.5)
+    for k in frames:
         if not (np.isfinite(node_pos).all() and np.isfinite(d.qpos).all()):
             raise SimulationDiverged(float(times[k]), "the secondary layer", "non-finite positions")
         for n, start, count in soft_offset:

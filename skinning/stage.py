@@ -122,11 +122,12 @@ def check_recording(recording: Recording) -> tuple[BreathStyle, AnatomyConfig]:
     return style, AnatomyConfig.from_mapping(meta["anatomy"])
 
 
-def make_skin(recording: Recording, cfg: SkinConfig) -> SkinResult:
-    """Run the skin stage on a recording (see module docstring)."""
+def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> SkinResult:
+    """Run the skin stage on a recording (see module docstring); ``progress`` shows a progress bar
+    over the secondary layer, the stage's long part."""
     style, anatomy = check_recording(recording)
     model = build_torso(anatomy)
-    secondary = simulate_secondary(model, recording)
+    secondary = simulate_secondary(model, recording, progress=progress)
 
     # ---- 2. trace vertices at the output frames --------------------------------------------------
     t_rec = recording.time
