@@ -7,7 +7,7 @@ with ``#``, says what ran); ``_us`` values are microseconds, ``_s`` seconds.
 
 What is measured
 ----------------
-real_time_factor
+real_time_factor, simulate_stage_s
     Simulated seconds (warm-up + 30 s recorded) divided by the wall time of ``simulate()``'s step loop
     (``Recording.timing["loop_wall_seconds"]``) for ``simulate(model, casual, seconds=30, fps=60)``.
     This is the speed a user sees, frame recording and divergence checks included. A short run first
@@ -121,12 +121,15 @@ def per_call_us(fn, args: tuple, calls: int, reset=None) -> float:
     return best_of(run, reset) / calls * 1e6
 
 
-def real_time_factor(model, style) -> float:
-    """Simulated seconds per wall second of simulate()'s step loop for the 30 s casual run."""
+def real_time_factor(model, style) -> tuple[float, float]:
+    """Simulated seconds per wall second of simulate()'s step loop for the 30 s casual run, and the
+    wall time of the whole simulate() call [s] (the simulate stage's own time)."""
     simulate(model, style, seconds=1.0, fps=RTF_FPS, warmup_s=0.25)  # warm numba's cache
+    started = time.perf_counter()
     rec = simulate(model, style, seconds=RTF_SECONDS, fps=RTF_FPS)
+    stage_s = time.perf_counter() - started
     simulated = float(rec.meta["warmup_s"]) + float(rec.meta["seconds"])
-    return simulated / float(rec.timing["loop_wall_seconds"])
+    return simulated / float(rec.timing["loop_wall_seconds"]), stage_s
 
 
 def step_timings(model, style) -> dict[str, float]:
@@ -238,7 +241,7 @@ def main() -> None:
     model = build_torso(load_anatomy())
     style = load_style(STYLE)
 
-    rtf = real_time_factor(model, style)
+    rtf, simulate_stage_s = real_time_factor(model, style)
     us = step_timings(model, style)
     parts = ("mujoco", "anchor_kinematics", "muscle_forces", "pressure", "integration")
     overhead = us["total"] - sum(us[p] for p in parts)
@@ -247,6 +250,7 @@ def main() -> None:
     print(f"# tidal bench: {STYLE} style, default anatomy, one core ({core})")
     lines = [
         ("real_time_factor", fmt(rtf)),
+        ("simulate_stage_s", fmt(simulate_stage_s)),
         ("real_time_factor_target", fmt(SPEED_TARGET)),
         ("step_us_total", fmt(us["total"])),
         *((f"step_us_{p}", fmt(us[p])) for p in parts),
