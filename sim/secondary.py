@@ -319,7 +319,8 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     frames = range(len(times))
     if progress:
         from tqdm import tqdm
-        frames = tqdm(frames, unit="frame", desc="secondary layer", leave=False, mininterval=0.5)
+        frames = tqdm(frames, unit="frame", desc="secondary layer", leave=False, mininterval=0.5,
+                      disable=None)  # None: only on a terminal, so logs and errors stay clean
     for k in frames:
         if not (np.isfinite(node_pos).all() and np.isfinite(d.qpos).all()):
             raise SimulationDiverged(float(times[k]), "the secondary layer", "non-finite positions")

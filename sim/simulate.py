@@ -280,7 +280,8 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5)
+        bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5,
+                   disable=None)  # None: only on a terminal, so logs and errors stay clean
     started = time.perf_counter()
     frame = 0
     next_frame = int(frame_steps[0]) if n_frames else -1

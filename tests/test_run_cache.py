@@ -24,7 +24,7 @@ def test_cache_rules(tmp_path):
     out = tmp_path / "casual"
     assert main(["run", "--out", str(out), *SHORT]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
-    assert set(manifest["stages"]) == {"simulate", "skin", "export"}
+    assert set(manifest["stages"]) == {"simulate", "skin", "export", "report"}
     first = mtimes(out)
 
     assert main(["run", "--out", str(out), *SHORT]) == 0          # nothing changed: all skipped
