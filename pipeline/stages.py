@@ -97,7 +97,10 @@ class Manifest:
         files = {}
         for path in outputs:
             path = Path(path)
-            name = path.relative_to(self.folder).as_posix() if path.is_absolute() else path.as_posix()
+            try:   # a path inside the folder (absolute or relative alike) ...
+                name = path.relative_to(self.folder).as_posix()
+            except ValueError:   # ... or a name relative to it
+                name = path.as_posix()
             files[name] = file_digest(self.folder / name)
         self.stages[stage] = {"key": key, "outputs": dict(sorted(files.items()))}
         self.save()

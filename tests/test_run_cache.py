@@ -75,3 +75,11 @@ def test_a_killed_run_resumes_and_ends_with_the_same_files(tmp_path):
              "vat/offsets.exr", "vat/normals.exr", "vat/mesh.glb"]
     for name in names:
         assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
+
+
+def test_the_default_relative_out_folder(tmp_path, monkeypatch):
+    """``tidal run`` with no --out writes out/casual/ below the working folder (what make run does)."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", *SHORT]) == 0
+    assert (tmp_path / "out" / "casual" / "report.html").is_file()
+    assert main(["run", *SHORT]) == 0   # and finds its own manifest again
