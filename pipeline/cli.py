@@ -336,8 +336,14 @@ def _report_stage(args, folder: Path, volume_png: Path) -> int:
                   "Rib rotations, right side (Fig. 9)": folder / RIBS_PLOT_FILE,
                   "Skin cross-sections at four phases and the largest offsets (Fig. 8)": folder / SKIN_PLOT_FILE,
                   "The torso at full exhale and full inhale, coloured by offset (Fig. 2)": out.path(TORSO_PLOT_FILE)}
-        write_report(folder, images, json.loads((folder / METRICS_FILE).read_text()),
-                     json.loads((folder / SKIN_METRICS_FILE).read_text()), out.path(REPORT_FILE))
+        from skinning.stage import skin_target_rows
+
+        metrics = json.loads((folder / METRICS_FILE).read_text())
+        skin_metrics = json.loads((folder / SKIN_METRICS_FILE).read_text())
+        skin_rows = [{"quantity": q, "measured": v, "target": t, "met": ok}
+                     for q, v, t, ok in skin_target_rows(skin_metrics, str(metrics.get("style")))]
+        write_report(folder, images, {**metrics, "targets": metrics.get("targets", []) + skin_rows},
+                     skin_metrics, out.path(REPORT_FILE))
     manifest.record("report", key, [folder / TORSO_PLOT_FILE, folder / REPORT_FILE])
     if not args.quiet:
         print(f"report: {(folder / REPORT_FILE).as_posix()}")
@@ -458,14 +464,9 @@ def _cmd_skin(args: argparse.Namespace) -> int:
         print(f"skin: {m['vertices']} vertices, loop of {m['frames']} frames at {skin_cfg.fps:g} fps "
               f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
               f"(largest error {m['basis_max_error_mm']:.3f} mm)")
-        calm = result.clip.meta["style"]["name"] == "casual"  # the physiology targets are for calm breath
-        print(format_target_table([
-            ("upper-chest skin motion", f"{m['upper_chest_motion_mm']:.2f} mm", "2–6 mm (casual)",
-             2.0 <= m["upper_chest_motion_mm"] <= 6.0 if calm else None),
-            ("abdomen outward at the navel", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
-                                             f"{m['abdomen_outward_lung_correlation']:.2f}",
-             "moves out with the inhale (casual)", m["abdomen_outward_lung_correlation"] > 0.5 if calm else None),
-            ("loop seam", f"{m['loop_seam_mm']:.4f} mm", "≤ 0.05 mm", m["loop_seam_mm"] <= 0.05)]))
+        from skinning.stage import skin_target_rows
+
+        print(format_target_table(skin_target_rows(m, result.clip.meta["style"]["name"])))
         print(f"wrote {_written_list(out_folder, out.written)}")
     return EXIT_OK
 

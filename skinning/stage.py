@@ -192,6 +192,28 @@ def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> 
                       trace_rest=trace[0], metrics=skin_metrics(clip))
 
 
+LOOP_SEAM_LIMIT_MM = 0.05   #: a clip must loop without a visible jump
+BASIS_LIMIT_MM = 0.1        #: the shipped bound on the blend shapes' reconstruction error
+
+
+def skin_target_rows(metrics: dict, style_name: str) -> list[tuple[str, str, str, bool | None]]:
+    """Rows (quantity, measured, target, met) of the skin's targets; the physiology ones judge calm
+    (casual) breath only and are None for other styles."""
+    calm = style_name == "casual"
+    m = metrics
+    return [
+        ("upper-chest skin motion", f"{m['upper_chest_motion_mm']:.2f} mm", "2–6 mm (casual)",
+         2.0 <= m["upper_chest_motion_mm"] <= 6.0 if calm else None),
+        ("abdomen outward at the navel", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
+                                         f"{m['abdomen_outward_lung_correlation']:.2f}",
+         "moves out with the inhale (casual)", m["abdomen_outward_lung_correlation"] > 0.5 if calm else None),
+        ("loop seam", f"{m['loop_seam_mm']:.4f} mm", f"≤ {LOOP_SEAM_LIMIT_MM:g} mm",
+         m["loop_seam_mm"] <= LOOP_SEAM_LIMIT_MM),
+        ("blend-shape reconstruction", f"{m['basis_shapes']} shapes, {m['basis_max_error_mm']:.3f} mm",
+         f"≤ {BASIS_LIMIT_MM:g} mm", m["basis_max_error_mm"] <= BASIS_LIMIT_MM + 1e-9),
+    ]
+
+
 def landmark_vertices(clip: BreathClip) -> dict[str, int]:
     """Skin vertex nearest each LANDMARKS entry (u on the grid, height y at rest)."""
     out = {}
