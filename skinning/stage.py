@@ -137,7 +137,12 @@ def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> 
     for name, (verts, faces) in secondary.meshes.items():
         mesh_frames[name], mesh_faces[name] = verts, faces
     rest = {n: (np.asarray(mesh_frames[n][0], dtype=np.float64), mesh_faces[n]) for n in mesh_frames}
-    binding = bind_trace_grid(cfg.trace, rest)
+    # thorax faces whose three corners are anchors on the spine: rigid, for the neck's points
+    nodes = model.thorax_nodes
+    on_spine = np.zeros(len(nodes), dtype=bool)
+    anchor = nodes < model.anchor_count
+    on_spine[anchor] = np.array(model.body_names)[model.anchor_body[nodes[anchor]]] == "spine"
+    binding = bind_trace_grid(cfg.trace, rest, {"thorax": on_spine[recording.thorax_faces].all(axis=1)})
     out_frames = {n: _resample_linear(v, t_rec, t_out) for n, v in mesh_frames.items()}
     trace = trace_positions(binding, out_frames).reshape(len(t_out), cfg.trace.rows, cfg.trace.columns, 3)
 

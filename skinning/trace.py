@@ -146,10 +146,14 @@ def _affine_coordinates(points: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray
     return np.stack([w1, w2], axis=1), s
 
 
-def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndarray]]) -> TraceBinding:
+def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndarray]],
+                    rigid_faces: dict[str, np.ndarray] | None = None) -> TraceBinding:
     """Bind every trace vertex of ``grid`` to the outermost surface under it.
 
     meshes: name (in MESH_NAMES) → (rest vertices (N, 3) [m], faces (M, 3), outward winding).
+    rigid_faces: name → (M,) bool, the faces whose corners all ride one bone (the spine). Points
+    that lie on no surface (the neck) bind to the nearest of those: affine coordinates outside a
+    triangle amplify its deformation, which only a rigid triangle does not have.
     """
     names = [n for n in MESH_NAMES if n in meshes]
     tris, owner, local_faces = [], [], []
@@ -196,11 +200,21 @@ def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndar
     reach = envelope.ravel()
     targets = origins + reach[:, None] * dirs
     on_surface = hit & (np.abs(reach - np.nan_to_num(t)) < 1e-12)
-    # off-surface points ride the triangle their ray hit, or else the nearest one
-    free = ~hit
+    # off-surface points ride the triangle their ray hit; points on the neck (or that hit nothing)
+    # ride the nearest rigid triangle instead
+    on_neck = np.abs(reach - neck_reach) < 1e-12
+    free = ~hit | (on_neck & ~on_surface) if rigid_faces else ~hit
     if free.any():
         centroids = tris_all.mean(axis=1)
-        tri_idx[free] = np.argmin(((targets[free][:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+        allowed = np.ones(len(tris_all), dtype=bool)
+        if rigid_faces:
+            allowed = np.concatenate([np.asarray(rigid_faces.get(n, np.zeros(len(meshes[n][1]), bool)))
+                                      for n in MESH_NAMES if n in meshes])
+            if not allowed.any():
+                allowed[:] = True
+        candidates = np.flatnonzero(allowed)
+        d2 = ((targets[free][:, None, :] - centroids[candidates][None]) ** 2).sum(-1)
+        tri_idx[free] = candidates[np.argmin(d2, axis=1)]
     weights, offset = _affine_coordinates(targets, tris_all[tri_idx])
     offset[on_surface] = 0.0  # exactly on the surface
     return TraceBinding(grid=grid, mesh=owner_all[tri_idx].astype(np.int8),
