@@ -81,8 +81,7 @@ def phase_lag_s(signal: np.ndarray, drive: np.ndarray, fps: float, period_s: flo
     return float(lag)
 
 
-def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
-                    wall_seconds: float | None = None) -> dict:
+def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle) -> dict:
     """Metrics of a recording (see README for each). Volumes in litres, lengths as named."""
     rec = recording
     spans = cycles(rec, style)
@@ -108,7 +107,7 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle,
     corr = float(np.corrcoef(lung_s, belly_s)[0, 1]) if np.ptp(belly_s) > 0 and np.ptp(lung_s) > 0 else float("nan")
     gut_rest = float(rec.meta.get("gut_rest_volume_l", model.gut_rest_volume * 1e3))
     sim_seconds = float(rec.meta.get("warmup_s", 0.0) + rec.meta.get("seconds", rec.frame_count / rec.fps))
-    wall = float(rec.timing.get("loop_wall_seconds", np.nan)) if wall_seconds is None else float(wall_seconds)
+    wall = float(rec.timing.get("loop_wall_seconds", np.nan))  # the stepping loop alone
     return {
         "style": style.name,
         "commanded_rate_bpm": style.rate_bpm,

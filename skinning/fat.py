@@ -158,21 +158,3 @@ def _face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     n = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(length > 0, length, 1.0)
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray, rows: int, columns: int) -> np.ndarray:
-    """Area-weighted unit vertex normals (F, V, 3) of seam-duplicated grid meshes (F, V, 3); the seam's
-    two copies share one normal so shading shows no crack."""
-    F = verts.shape[0]
-    a, b, c = verts[:, faces[:, 0]], verts[:, faces[:, 1]], verts[:, faces[:, 2]]
-    fn = np.cross(b - a, c - a)
-    # weld the seam: column `columns` is column 0
-    stride = columns + 1
-    weld = np.arange(rows * stride)
-    seam = np.arange(rows) * stride + columns
-    weld[seam] = seam - columns
-    acc = np.zeros((F, rows * stride, 3))
-    for k in range(3):
-        np.add.at(acc, (slice(None), weld[faces[:, k]]), fn)
-    acc[:, seam] = acc[:, seam - columns]
-    return acc / np.linalg.norm(acc, axis=2, keepdims=True)

@@ -192,8 +192,7 @@ def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> 
                       fps=float(loop.frame_count / style.period_s), period_s=float(style.period_s),
                       loop_seam_mm=float(loop.seam_mm),
                       meta=meta)
-    rest_ctrl = fitter.fit(trace[:1])[0]
-    return SkinResult(skin=skin, clip=clip, rest_control_net=rest_ctrl, layout=layout, binding=binding,
+    return SkinResult(skin=skin, clip=clip, rest_control_net=ctrl[0], layout=layout, binding=binding,
                       trace_rest=trace[0], metrics=skin_metrics(clip))
 
 
