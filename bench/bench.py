@@ -39,9 +39,10 @@ skin_fit_batched_s, skin_fit_geomdl_per_frame_s, skin_fit_speedup_vs_geomdl
     per-frame fit assembled from geomdl's basis functions (``skinning.nurbs.geomdl_reference_fit``);
     same data, parameters and knots, best of 2. ``skin_fit_speedup_vs_cached_solve`` is a stricter
     baseline: a per-frame solve with the normal matrix built once. Target: 500.
-skin_stage_s, skin_stage_frames, skin_vertices
-    The whole skin stage (secondary layer, trace, fit, fat, loop, basis) on a 30 s casual recording
-    at 30 fps.
+secondary_stage_s, skin_surface_stage_s, offsets_stage_s, skin_stage_s, skin_stage_frames, skin_vertices
+    ``tidal run``'s stages after the simulation, on a 30 s casual recording at 30 fps: the secondary
+    layer, the skin surface (trace, fit, fat) and the offsets (loop, basis), each timed alone, and
+    their sum, the whole of ``tidal skin`` (files not written).
 export_usd_s, export_usd_mb, export_vat_s, export_vat_mb, export_gltf_s, export_gltf_mb, export_stage_s
     Each exporter on that clip (USD: breath.usda and the point cache; VAT: textures, JSON and the two
     meshes; glTF: breath.glb), its wall time and the size of its files.
@@ -273,24 +274,31 @@ def skin_lines(model, style) -> list[tuple[str, str]]:
     10 s clip at 30 fps), and the whole stage on a 30 s casual recording."""
     from pipeline.config import load_skin_config
     from skinning.nurbs import benchmark_fit
-    from skinning.stage import make_skin
+    from skinning.stage import make_clip, make_secondary, make_surface
 
     fit = benchmark_fit(frames=300, repeats=2)
     recording = simulate(model, style, seconds=30.0, fps=30.0)
     cfg = load_skin_config()
     started = time.perf_counter()
-    result = make_skin(recording, cfg)
+    secondary = make_secondary(recording)
+    secondary_s = time.perf_counter() - started
+    surface = make_surface(recording, secondary, cfg)
+    surface_s = time.perf_counter() - started - secondary_s
+    clip = make_clip(surface.skin, cfg)
     stage_s = time.perf_counter() - started
-    export = export_lines(result.clip)
+    export = export_lines(clip)
     return [
         ("skin_fit_batched_s", fmt(fit["skin_fit_batched_s"])),
         ("skin_fit_geomdl_per_frame_s", fmt(fit["skin_fit_geomdl_per_frame_s"])),
         ("skin_fit_speedup_vs_geomdl", fmt(fit["skin_fit_speedup_vs_geomdl"])),
         ("skin_fit_speedup_vs_cached_solve", fmt(fit["skin_fit_speedup_vs_cached_solve"])),
         ("skin_fit_speedup_target", "500"),
+        ("secondary_stage_s", fmt(secondary_s)),
+        ("skin_surface_stage_s", fmt(surface_s)),
+        ("offsets_stage_s", fmt(stage_s - secondary_s - surface_s)),
         ("skin_stage_s", fmt(stage_s)),
-        ("skin_stage_frames", str(result.skin.frames.shape[0])),
-        ("skin_vertices", str(result.skin.frames.shape[1])),
+        ("skin_stage_frames", str(surface.skin.frames.shape[0])),
+        ("skin_vertices", str(surface.skin.frames.shape[1])),
         *export,
     ]
 

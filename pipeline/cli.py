@@ -264,52 +264,110 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _run_stages(args, seconds, fps, warmup, name, style, anatomy, skin_cfg, style_sets, anatomy_sets, skin_sets,
                 folder) -> int:
+    """simulate → secondary → skin → offsets → export into ``folder``; each stage runs only when its
+    key (its config, the bytes of its inputs and its code) differs from the manifest's."""
     from .stages import Manifest, stage_key
 
     manifest = Manifest(folder)
-    quiet = ["--quiet"] if args.quiet else []
+    quiet = bool(args.quiet)
 
-    key = stage_key("simulate", {"style": style.to_mapping(), "anatomy": anatomy.data, "seconds": seconds,
-                                 "fps": fps, "warmup": warmup})
-    if args.force or not manifest.is_current("simulate", key):
-        manifest.forget("simulate")
+    def simulate() -> int:
         sim_args = argparse.Namespace(**{**vars(args), "style": name, "out": str(folder), "seconds": seconds,
                                          "sets": [f"style.{s}" for s in style_sets] + anatomy_sets})
-        status = _cmd_simulate(sim_args)
-        if status != EXIT_OK:
-            return status
-        manifest.record("simulate", key, [folder / n for n in (RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE,
-                                                              RIBS_PLOT_FILE)])
-    else:
-        print("simulate: up to date (skipped)")
+        return _cmd_simulate(sim_args)
 
-    key = stage_key("skin", {"skin": skin_cfg.source}, {"recording": folder / RECORDING_FILE})
-    if args.force or not manifest.is_current("skin", key):
-        manifest.forget("skin")
-        skin_args = build_parser().parse_args(["skin", "--recording", str(folder / RECORDING_FILE),
-                                               "--out", str(folder), *[a for s in skin_sets for a in ("--set", s)],
-                                               *quiet])
-        status = _cmd_skin(skin_args)
-        if status != EXIT_OK:
-            return status
-        manifest.record("skin", key, [folder / n for n in (SKIN_FILE, CLIP_FILE, SKIN_PLOT_FILE, SKIN_NURBS_FILE,
-                                                          SKIN_METRICS_FILE)])
-    else:
-        print("skin: up to date (skipped)")
+    def export() -> int:
+        return _cmd_export(build_parser().parse_args(["export", "--clip", str(folder / CLIP_FILE),
+                                                      "--out", str(folder), *(["--quiet"] if quiet else [])]))
 
-    key = stage_key("export", {"formats": list(EXPORT_FORMATS)}, {"clip": folder / CLIP_FILE})
-    if args.force or not manifest.is_current("export", key):
-        manifest.forget("export")
-        export_args = build_parser().parse_args(["export", "--clip", str(folder / CLIP_FILE), "--out", str(folder),
-                                                 *quiet])
-        status = _cmd_export(export_args)
-        if status != EXIT_OK:
-            return status
-        manifest.record("export", key, [folder / n for n in _export_targets(EXPORT_FORMATS, False)]
-                        + [folder / EXPORT_MANIFEST])
-    else:
-        print("export: up to date (skipped)")
+    # (stage, its config, its input files, how to run it, what it writes); a key reads the bytes of
+    # its inputs, so each is made only once the stage before has written them
+    stages = [
+        ("simulate", {"style": style.to_mapping(), "anatomy": anatomy.data, "seconds": seconds, "fps": fps,
+                      "warmup": warmup}, {}, simulate,
+         (RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE, RIBS_PLOT_FILE)),
+        ("secondary", {}, {"recording": RECORDING_FILE}, lambda: _secondary_stage(folder, quiet),
+         (SECONDARY_FILE,)),
+        ("skin", {"skin": skin_cfg.surface_source()}, {"recording": RECORDING_FILE, "secondary": SECONDARY_FILE},
+         lambda: _surface_stage(folder, skin_cfg, quiet), (SKIN_FILE, SKIN_NURBS_FILE)),
+        ("offsets", {"skin": skin_cfg.source}, {"skin": SKIN_FILE}, lambda: _offsets_stage(folder, skin_cfg, quiet),
+         (CLIP_FILE, SKIN_PLOT_FILE, SKIN_METRICS_FILE)),
+        ("export", {"formats": list(EXPORT_FORMATS)}, {"clip": CLIP_FILE}, export,
+         (*_export_targets(EXPORT_FORMATS, False), EXPORT_MANIFEST)),
+    ]
+    for stage, stage_config, inputs, run, outputs in stages:
+        key = stage_key(stage, stage_config, {k: folder / n for k, n in inputs.items()})
+        if args.force or not manifest.is_current(stage, key):
+            manifest.forget(stage)
+            status = run()
+            if status != EXIT_OK:
+                return status
+            manifest.record(stage, key, [folder / n for n in outputs])
+        else:
+            print(f"{stage}: up to date (skipped)")
     return EXIT_OK
+
+
+def _secondary_stage(folder: Path, quiet: bool) -> int:
+    """recording.npz → secondary.npz: the shoulders, arms and soft bodies over the recording."""
+    from skinning.stage import make_secondary
+
+    recording = _load_recording(str(folder / RECORDING_FILE))
+    with OutputDir(folder) as out:
+        secondary = _unless_diverged(make_secondary, recording, progress=not quiet)
+        secondary.save_npz(out.path(SECONDARY_FILE))
+    if not quiet:
+        worst = max(secondary.volume_error_max.values())
+        print(f"secondary: {len(secondary.meshes)} soft bodies over {secondary.time.shape[0]} frames, "
+              f"volume kept within {100 * worst:.3f} %; wrote {_written_list(folder, out.written)}")
+    return EXIT_OK
+
+
+def _surface_stage(folder: Path, skin_cfg: Any, quiet: bool) -> int:
+    """recording.npz + secondary.npz → skin.npz (the skin at the output rate) and the rest NURBS."""
+    from sim.secondary import SecondaryRecording
+    from skinning.nurbs import save_geomdl_json
+    from skinning.stage import make_surface
+
+    recording = _load_recording(str(folder / RECORDING_FILE))
+    secondary = _load_npz_value(SecondaryRecording, str(folder / SECONDARY_FILE), "secondary", SECONDARY_FILE)
+    with OutputDir(folder) as out:
+        surface = make_surface(recording, secondary, skin_cfg)
+        surface.skin.save_npz(out.path(SKIN_FILE))
+        save_geomdl_json(surface.rest_control_net, surface.layout, out.path(SKIN_NURBS_FILE))
+    if not quiet:
+        frames = surface.skin.frames
+        print(f"skin: {frames.shape[1]} vertices over {frames.shape[0]} frames at {skin_cfg.fps:g} fps; "
+              f"wrote {_written_list(folder, out.written)}")
+    return EXIT_OK
+
+
+def _offsets_stage(folder: Path, skin_cfg: Any, quiet: bool) -> int:
+    """skin.npz → clip.npz (one looping breath of offsets and its blend shapes), its picture and metrics."""
+    from skinning.clip import SkinFrames
+    from skinning.stage import make_clip, skin_metrics, skin_target_rows
+
+    from .plots import plot_skin_change
+
+    skin = _load_npz_value(SkinFrames, str(folder / SKIN_FILE), "skin", SKIN_FILE)
+    with OutputDir(folder) as out:
+        clip = make_clip(skin, skin_cfg)
+        metrics = skin_metrics(clip)
+        clip.save_npz(out.path(CLIP_FILE))
+        plot_skin_change(clip, out.path(SKIN_PLOT_FILE))
+        out.write_json(SKIN_METRICS_FILE, metrics)
+    if not quiet:
+        _print_clip_summary(metrics, skin_cfg.fps)
+        print(format_target_table(skin_target_rows(metrics, clip.meta["style"]["name"])))
+        print(f"wrote {_written_list(folder, out.written)}")
+    return EXIT_OK
+
+
+def _print_clip_summary(metrics: dict[str, Any], fps: float) -> None:
+    m = metrics
+    print(f"offsets: {m['vertices']} vertices, loop of {m['frames']} frames at {fps:g} fps "
+          f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
+          f"(largest error {m['basis_max_error_mm']:.3f} mm)")
 
 
 def _report_stage(args, folder: Path, volume_png: Path) -> int:
@@ -433,6 +491,7 @@ _SCENARIOS: dict[str, Callable[[argparse.Namespace, float, list[str]], int]] = {
 
 SKIN_FILE, CLIP_FILE, SKIN_PLOT_FILE = "skin.npz", "clip.npz", "skin_change.png"
 SKIN_NURBS_FILE, SKIN_METRICS_FILE = "skin_rest_nurbs.json", "skin_metrics.json"
+SECONDARY_FILE = "secondary.npz"  #: written by tidal run's secondary stage only
 
 
 def _cmd_skin(args: argparse.Namespace) -> int:
@@ -453,17 +512,16 @@ def _cmd_skin(args: argparse.Namespace) -> int:
         check_recording(recording)
         started = time.perf_counter()
         result = _unless_diverged(make_skin, recording, skin_cfg, progress=not args.quiet)
-        metrics = dict(result.metrics, skin_stage_seconds=time.perf_counter() - started)
+        metrics, seconds = result.metrics, time.perf_counter() - started
         result.skin.save_npz(out.path(SKIN_FILE))
         result.clip.save_npz(out.path(CLIP_FILE))
         plot_skin_change(result.clip, out.path(SKIN_PLOT_FILE))
         save_geomdl_json(result.rest_control_net, result.layout, out.path(SKIN_NURBS_FILE))
         out.write_json(SKIN_METRICS_FILE, metrics)
     if not args.quiet:
+        print(f"skin: secondary layer, skin and offsets in {seconds:.1f} s")
+        _print_clip_summary(result.metrics, skin_cfg.fps)
         m = result.metrics
-        print(f"skin: {m['vertices']} vertices, loop of {m['frames']} frames at {skin_cfg.fps:g} fps "
-              f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
-              f"(largest error {m['basis_max_error_mm']:.3f} mm)")
         from skinning.stage import skin_target_rows
 
         print(format_target_table(skin_target_rows(m, result.clip.meta["style"]["name"])))

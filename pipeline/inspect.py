@@ -1,6 +1,6 @@
 """``tidal inspect FILE``: what a file tidal wrote is, in a few lines (kind, shapes, frames, rate, style).
 
-Knows the recording, skin and clip .npz files, USD stages, the EXR vertex textures, glTF binaries and
+Knows the recording, secondary, skin and clip .npz files, USD stages, the EXR vertex textures, glTF binaries and
 the JSON files (metrics, manifests, vat.json). Anything else is reported as not a tidal file.
 """
 from __future__ import annotations
@@ -59,9 +59,14 @@ def _npz(path: Path) -> list[str]:
                   f"{shapes['faces'][0]} triangles", f"  {shapes['basis'][0]} blend shapes"]
     elif fmt.startswith("tidal.skin"):
         f, v = shapes["frames"][:2]
-        lines += [f"  skin frames, {f} frames, {v} vertices, {shapes['faces'][0]} triangles"]
+        lines += [f"  skin over a recording, style {style_name}, {f} frames at {meta.get('fps', 0):g} fps, "
+                  f"{v} vertices, {shapes['faces'][0]} triangles"]
+    elif fmt.startswith("tidal.secondary"):
+        bodies = [k[len("mesh_"):-len("_vertices")] for k in shapes if k.startswith("mesh_") and k.endswith("_vertices")]
+        lines += [f"  secondary layer, {shapes['time'][0]} frames, {shapes['arm_positions'][1]} arm bodies, "
+                  f"soft bodies " + ", ".join(f"{b} ({shapes[f'mesh_{b}_vertices'][1]} vertices)" for b in sorted(bodies))]
     else:
-        raise ConfigError("FILE", "be a recording, skin or clip .npz of tidal", f"format {fmt!r}")
+        raise ConfigError("FILE", "be a recording, secondary, skin or clip .npz of tidal", f"format {fmt!r}")
     lines += ["  arrays: " + ", ".join(f"{k} {tuple(s)}" for k, s in sorted(shapes.items()))]
     return lines
 

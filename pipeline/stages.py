@@ -22,7 +22,9 @@ MANIFEST_FORMAT = "tidal.manifest/1"
 #: the packages whose source makes each stage's code version
 STAGE_PACKAGES = {
     "simulate": ("sim",),
+    "secondary": ("sim", "skinning"),
     "skin": ("sim", "skinning"),
+    "offsets": ("skinning",),
     "export": ("skinning", "exporters"),
     "report": ("pipeline",),
 }

@@ -11,7 +11,9 @@ internal supports. The trunk never feels any of it.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -19,7 +21,7 @@ import numpy as np
 from .anatomy import signed_volume_np as _volume
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .model import TorsoModel
-from .recording import Recording
+from .recording import Recording, write_npz
 from .simulate import SimulationDiverged
 from .soft import integrate_vertices, pressure_forces
 
@@ -33,6 +35,7 @@ SHOULDER_KPE, SHOULDER_B = 300.0, 2.0  #: misc. shoulder muscle elements (pull o
 JOINT_DAMPING = 1.5           #: N m s/rad at the shoulder girdle, shoulder and elbow
 JOINT_STIFFNESS = 8.0         #: N m/rad, holding the seated pose against gravity with the muscles
 SOFT_DRAG_RATE = 200.0        #: 1/s, drag of the soft bodies' points (as the gut's)
+SECONDARY_FORMAT = "tidal.secondary/1"
 SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 #: s on the recording's first pose before following it: the arms sag under their weight and the soft
 #: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
@@ -83,6 +86,37 @@ class SecondaryRecording:
     arm_positions: np.ndarray
     arm_quaternions: np.ndarray
     volume_error_max: dict[str, float]
+
+    def save_npz(self, path: str | Path) -> None:
+        """Write as a deterministic .npz (no pickles): equal data, equal bytes."""
+        arrays = {"format": np.array(SECONDARY_FORMAT), "time": self.time,
+                  "mesh_names": np.array(list(self.meshes), dtype=np.str_),
+                  "arm_body_names": np.array(self.arm_body_names, dtype=np.str_),
+                  "arm_positions": self.arm_positions, "arm_quaternions": self.arm_quaternions,
+                  "volume_error_max_json": np.array(json.dumps(self.volume_error_max, sort_keys=True))}
+        for name, (vertices, faces) in self.meshes.items():
+            arrays[f"mesh_{name}_vertices"] = np.ascontiguousarray(vertices)
+            arrays[f"mesh_{name}_faces"] = np.ascontiguousarray(faces)
+        write_npz(path, arrays)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "SecondaryRecording":
+        """Read a file written by ``save_npz``; ValueError naming what is wrong when it is not one."""
+        with np.load(path, allow_pickle=False) as data:
+            found = str(data["format"]) if "format" in data else None
+            if found != SECONDARY_FORMAT:
+                raise ValueError(f"{Path(path).name} format must be {SECONDARY_FORMAT!r}, got {found!r}")
+
+            def need(name: str) -> np.ndarray:
+                if name not in data:
+                    raise ValueError(f"{Path(path).name} must hold the array {name!r}, got none")
+                return data[name]
+
+            meshes = {str(n): (need(f"mesh_{n}_vertices"), need(f"mesh_{n}_faces")) for n in need("mesh_names")}
+            return cls(time=need("time"), meshes=meshes,
+                       arm_body_names=tuple(str(n) for n in need("arm_body_names")),
+                       arm_positions=need("arm_positions"), arm_quaternions=need("arm_quaternions"),
+                       volume_error_max=json.loads(str(need("volume_error_max_json"))))
 
 
 def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:

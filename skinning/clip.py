@@ -13,7 +13,7 @@ import numpy as np
 
 from sim.recording import write_npz
 
-SKIN_FORMAT = "tidal.skin/1"
+SKIN_FORMAT = "tidal.skin/2"
 CLIP_FORMAT = "tidal.clip/1"
 
 
@@ -51,15 +51,18 @@ def _load(cls, path: str | Path, fmt: str):
 class SkinFrames:
     """The tessellated skin over a recording at the output rate.
 
-    time (F,) [s]; frames (F, V, 3) [m]; normals (F, V, 3) unit; faces (M, 3) int32, outward;
-    uv (V, 2) in [0, 1] (u around from the front midline, v from pelvis to neck); rows, columns:
-    the grid (V = rows x (columns + 1), the seam column duplicated); meta: style name, fps, rows,
-    columns.
+    time (F,) [s]; frames (F, V, 3) [m]; normals (F, V, 3) unit; tangents (F, V, 3) unit, the
+    surface's direction around the torso (increasing u); lung_volume_l (F,) [L] at those times;
+    faces (M, 3) int32, outward; uv (V, 2) in [0, 1] (u around from the front midline, v from pelvis
+    to neck); rows, columns: the grid (V = rows x (columns + 1), the seam column duplicated); meta:
+    style (its TOML mapping), fps, rows, columns, skin_config, secondary_volume_error_max.
     """
 
     time: np.ndarray
     frames: np.ndarray
     normals: np.ndarray
+    tangents: np.ndarray
+    lung_volume_l: np.ndarray
     faces: np.ndarray
     uv: np.ndarray
     rows: int

@@ -1,6 +1,8 @@
-"""The skin stage: a torso Recording → the skin over it (SkinFrames) and one looping breath (BreathClip).
+"""From a torso Recording to the skin over it (SkinFrames) and one looping breath (BreathClip).
 
-Steps (paper Sec. 8 and "characters on the run", Sec. 11):
+Three stages, each a function whose output is saved whole so ``tidal run`` caches them separately:
+``make_secondary`` (step 1) → ``make_surface`` (steps 2-4) → ``make_clip`` (step 5); ``make_skin``
+runs all three (``tidal skin``). Steps (paper Sec. 8 and "characters on the run", Sec. 11):
 1. the secondary layer (shoulders, arms, pectorals) is simulated one way over the recording;
 2. trace vertices are bound at the recording's first frame (the end of an exhale) to the outermost
    surface beneath them and followed through every output frame;
@@ -22,7 +24,7 @@ from sim import validate as val
 from sim.anatomy import AnatomyConfig, build_torso
 from sim.control import BreathStyle
 from sim.recording import Recording
-from sim.secondary import simulate_secondary
+from sim.secondary import SecondaryRecording, simulate_secondary
 from sim.validate import ConfigError
 
 from .basis import as_blend_shapes, pca_basis
@@ -84,6 +86,12 @@ class SkinConfig:
         return cls(trace=trace, control_columns=cu, control_rows=cv, fat=fat, u_resolution=ur, v_resolution=vr,
                    fps=fps, max_basis_error_mm=err, source=val.plain(data))
 
+    def surface_source(self) -> dict:
+        """The part of ``source`` the skin surface depends on: all but the offsets' basis error."""
+        out = {k: dict(v) if isinstance(v, dict) else v for k, v in self.source.items()}
+        out.get("offsets", {}).pop("max_basis_error_mm", None)
+        return out
+
 
 @dataclass(frozen=True)
 class SkinResult:
@@ -122,12 +130,31 @@ def check_recording(recording: Recording) -> tuple[BreathStyle, AnatomyConfig]:
     return style, AnatomyConfig.from_mapping(meta["anatomy"])
 
 
-def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> SkinResult:
-    """Run the skin stage on a recording (see module docstring); ``progress`` shows a progress bar
-    over the secondary layer, the stage's long part."""
+def make_secondary(recording: Recording, progress: bool = False) -> SecondaryRecording:
+    """Step 1, the ``secondary`` stage: the secondary layer over a recording (``progress`` shows a
+    progress bar; this is the skin's long part)."""
+    _, anatomy = check_recording(recording)
+    return simulate_secondary(build_torso(anatomy), recording, progress=progress)
+
+
+@dataclass(frozen=True)
+class SurfaceResult:
+    """What the ``skin`` stage makes: the skin over the whole recording and its rest NURBS."""
+
+    skin: SkinFrames
+    rest_control_net: np.ndarray   #: (ctrl_v, ctrl_u, 3) [m] the first frame's NURBS (before the fat)
+    layout: SurfaceLayout
+    binding: TraceBinding
+    trace_rest: np.ndarray         #: (rows, columns, 3) [m] trace vertices at the first output frame
+
+
+def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinConfig) -> SurfaceResult:
+    """Steps 2-4, the ``skin`` stage: trace vertices, one NURBS per output frame, the fat layer."""
     style, anatomy = check_recording(recording)
+    if secondary.time.shape != recording.time.shape or not np.array_equal(secondary.time, recording.time):
+        raise ConfigError("secondary", "be made from this recording (the same frame times)",
+                          f"{secondary.time.shape[0]} frames against {recording.frame_count}")
     model = build_torso(anatomy)
-    secondary = simulate_secondary(model, recording, progress=progress)
 
     # ---- 2. trace vertices at the output frames --------------------------------------------------
     t_rec = recording.time
@@ -160,29 +187,32 @@ def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> 
     radius = np.linalg.norm((points[0] - centre)[..., [0, 2]], axis=-1)
     thickness = thickness_map(cfg.fat, u, v, radius)
     skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness)
-    verts = with_seam(skin_grid)
-    normals_flat = with_seam(normal)
-    du_flat = with_seam(du)
-    faces = grid_faces(cfg.v_resolution, cfg.u_resolution)
-    uv = grid_uv(u, v)
+    tangent = du / np.linalg.norm(du, axis=-1, keepdims=True)
+    skin = SkinFrames(time=t_out, frames=with_seam(skin_grid).astype(np.float32),
+                      normals=with_seam(normal).astype(np.float32), tangents=with_seam(tangent).astype(np.float32),
+                      lung_volume_l=np.interp(t_out, t_rec, recording.lung_volume_l),
+                      faces=grid_faces(cfg.v_resolution, cfg.u_resolution), uv=grid_uv(u, v),
+                      rows=cfg.v_resolution, columns=cfg.u_resolution,
+                      meta={"style": style.to_mapping(), "fps": cfg.fps, "rows": cfg.v_resolution,
+                            "columns": cfg.u_resolution, "skin_config": cfg.source,
+                            "secondary_volume_error_max": secondary.volume_error_max})
+    return SurfaceResult(skin=skin, rest_control_net=ctrl[0], layout=layout, binding=binding, trace_rest=trace[0])
 
-    # ---- 5. the loop, offsets and basis ------------------------------------------------------------------
-    lung = np.interp(t_out, t_rec, recording.lung_volume_l)
+
+def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
+    """Step 5, the ``offsets`` stage: the loop, its offsets and blend-shape basis, from the skin."""
+    style = BreathStyle.from_mapping(skin.meta["style"])
     try:
-        loop = make_loop(verts, normals_flat, du_flat, t_out, lung, style.period_s, cfg.fps)
+        loop = make_loop(skin.frames.astype(np.float64), skin.normals.astype(np.float64),
+                         skin.tangents.astype(np.float64), skin.time, skin.lung_volume_l, style.period_s, cfg.fps)
     except ValueError as err:   # the breath does not repeat within the recording
         raise ConfigError("--recording", "hold a whole breath from one end of exhale to the next", str(err)) from None
     basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
     basis, weights = as_blend_shapes(basis, weights)
-
-    meta = {"style": style.to_mapping(), "rows": cfg.v_resolution, "columns": cfg.u_resolution,
+    meta = {"style": style.to_mapping(), "rows": skin.rows, "columns": skin.columns,
             "skin_config": cfg.source, "t_start_s": loop.t_start,
-            "secondary_volume_error_max": secondary.volume_error_max}
-    skin = SkinFrames(time=t_out, frames=verts.astype(np.float32), normals=normals_flat.astype(np.float32),
-                      faces=faces, uv=uv, rows=cfg.v_resolution, columns=cfg.u_resolution,
-                      meta={"style": style.name, "fps": cfg.fps, "rows": cfg.v_resolution,
-                            "columns": cfg.u_resolution})
-    clip = BreathClip(rest_points=np.asarray(loop.rest_points), faces=faces, uv=uv,
+            "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
+    return BreathClip(rest_points=np.asarray(loop.rest_points), faces=skin.faces, uv=skin.uv,
                       rest_normals=np.asarray(loop.rest_normals), offsets=np.asarray(loop.offsets),
                       normal_offsets=np.asarray(loop.normal_offsets), tangent_frames=np.asarray(loop.tangent_frames),
                       tangent_offsets=np.asarray(loop.tangent_offsets), basis=basis, weights=weights,
@@ -192,8 +222,16 @@ def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> 
                       fps=float(loop.frame_count / style.period_s), period_s=float(style.period_s),
                       loop_seam_mm=float(loop.seam_mm),
                       meta=meta)
-    return SkinResult(skin=skin, clip=clip, rest_control_net=ctrl[0], layout=layout, binding=binding,
-                      trace_rest=trace[0], metrics=skin_metrics(clip))
+
+
+def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> SkinResult:
+    """The secondary, skin and offsets stages in one (what ``tidal skin`` runs); ``progress`` shows a
+    progress bar over the secondary layer, the long part."""
+    surface = make_surface(recording, make_secondary(recording, progress=progress), cfg)
+    clip = make_clip(surface.skin, cfg)
+    return SkinResult(skin=surface.skin, clip=clip, rest_control_net=surface.rest_control_net,
+                      layout=surface.layout, binding=surface.binding, trace_rest=surface.trace_rest,
+                      metrics=skin_metrics(clip))
 
 
 LOOP_SEAM_LIMIT_MM = 0.05   #: a clip must loop without a visible jump

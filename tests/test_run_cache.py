@@ -1,5 +1,6 @@
-"""``tidal run``'s stage cache: unchanged stages are skipped, a skin option reruns skin and export
-only, --force reruns all, and a run killed in the middle of a stage finishes correctly when started
+"""``tidal run``'s stage cache: unchanged stages are skipped, a skin option reruns skin and what
+follows only (not the simulation or the secondary layer), an offsets option only the offsets and
+what follows, --force reruns all, and a run killed in the middle of a stage finishes correctly when started
 again (its files equal those of a run never interrupted)."""
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import time
 from pipeline.cli import main
 
 SHORT = ["--seconds", "10", "--fps", "30", "--quiet"]
-STAGE_FILES = {"simulate": "recording.npz", "skin": "clip.npz", "export": "breath.glb"}
+STAGE_FILES = {"simulate": "recording.npz", "secondary": "secondary.npz", "skin": "skin.npz",
+               "offsets": "clip.npz", "export": "breath.glb"}
 
 
 def mtimes(folder):
@@ -24,16 +26,21 @@ def test_cache_rules(tmp_path):
     out = tmp_path / "casual"
     assert main(["run", "--out", str(out), *SHORT]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
-    assert set(manifest["stages"]) == {"simulate", "skin", "export", "report"}
+    assert set(manifest["stages"]) == {"simulate", "secondary", "skin", "offsets", "export", "report"}
     first = mtimes(out)
 
     assert main(["run", "--out", str(out), *SHORT]) == 0          # nothing changed: all skipped
     assert mtimes(out) == first
 
+    assert main(["run", "--out", str(out), *SHORT, "--set", "skin.offsets.max_basis_error_mm=0.2"]) == 0
+    basis = mtimes(out)
+    assert all(basis[s] == first[s] for s in ("simulate", "secondary", "skin"))
+    assert basis["offsets"] != first["offsets"] and basis["export"] != first["export"]
+
     assert main(["run", "--out", str(out), *SHORT, "--set", "skin.fat.thickness=6"]) == 0
     after = mtimes(out)
-    assert after["simulate"] == first["simulate"]                  # the simulation is kept
-    assert after["skin"] != first["skin"] and after["export"] != first["export"]
+    assert after["simulate"] == first["simulate"] and after["secondary"] == first["secondary"]
+    assert all(after[s] != basis[s] for s in ("skin", "offsets", "export"))
 
     assert main(["run", "--out", str(out), *SHORT, "--set", "skin.fat.thickness=6", "--force"]) == 0
     forced = mtimes(out)
@@ -58,9 +65,9 @@ def test_a_killed_run_resumes_and_ends_with_the_same_files(tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 240
     manifest = killed / "manifest.json"
-    # wait until the simulation is recorded, then kill the run while it skins
+    # wait until the simulation is recorded, then kill the run while it runs the secondary layer
     while time.monotonic() < deadline and proc.poll() is None:
-        if manifest.is_file() and "simulate" in manifest.read_text():
+        if manifest.is_file() and '"simulate"' in manifest.read_text():
             break
         time.sleep(0.05)
     if proc.poll() is None:
@@ -71,7 +78,7 @@ def test_a_killed_run_resumes_and_ends_with_the_same_files(tmp_path):
     assert "export" not in stages, "the run should have been killed before it finished"
     # nothing half-written looks whole: every file present is complete (staging folders are hidden)
     assert main(["run", "--out", str(killed), *SHORT]) == 0
-    names = ["recording.npz", "clip.npz", "skin.npz", "breath.usda", "breath_points.usdc", "breath.glb",
+    names = ["recording.npz", "secondary.npz", "clip.npz", "skin.npz", "breath.usda", "breath_points.usdc", "breath.glb",
              "vat/offsets.exr", "vat/normals.exr", "vat/mesh.glb"]
     for name in names:
         assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
@@ -83,3 +90,28 @@ def test_the_default_relative_out_folder(tmp_path, monkeypatch):
     assert main(["run", *SHORT]) == 0
     assert (tmp_path / "out" / "casual" / "report.html").is_file()
     assert main(["run", *SHORT]) == 0   # and finds its own manifest again
+
+
+def test_the_run_stages_make_what_tidal_skin_makes(tmp_path):
+    """secondary → skin → offsets, each saved and reloaded, give the bytes of the one-call tidal skin."""
+    import dataclasses
+
+    import pytest
+
+    from sim.recording import Recording
+    from sim.secondary import SecondaryRecording
+    from sim.validate import ConfigError
+    from skinning.stage import SkinConfig, make_surface
+
+    out, single = tmp_path / "run", tmp_path / "single"
+    assert main(["run", "--out", str(out), *SHORT]) == 0
+    assert main(["skin", "--recording", str(out / "recording.npz"), "--out", str(single), "--quiet"]) == 0
+    for name in ("skin.npz", "clip.npz", "skin_metrics.json", "skin_rest_nurbs.json"):
+        assert (out / name).read_bytes() == (single / name).read_bytes(), name
+
+    secondary = SecondaryRecording.load_npz(out / "secondary.npz")
+    secondary.save_npz(tmp_path / "again.npz")
+    assert (tmp_path / "again.npz").read_bytes() == (out / "secondary.npz").read_bytes()
+    cut = dataclasses.replace(secondary, time=secondary.time[:-1])
+    with pytest.raises(ConfigError, match="secondary must be made from this recording"):
+        make_surface(Recording.load_npz(out / "recording.npz"), cut, SkinConfig())

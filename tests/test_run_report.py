@@ -32,7 +32,8 @@ def test_every_style_gets_its_folder_and_a_report(all_styles):
 
 def test_inspect_names_what_each_file_is(all_styles, capsys):
     folder = all_styles / "casual"
-    expected = {"recording.npz": "simulation recording", "clip.npz": "looping breath clip",
+    expected = {"recording.npz": "simulation recording", "secondary.npz": "secondary layer",
+                "skin.npz": "skin over a recording", "clip.npz": "looping breath clip",
                 "breath.usda": "USD stage", "breath.glb": "glTF 2.0", "vat/offsets.exr": "vertex-animation texture",
                 "metrics.json": "simulation metrics", "manifest.json": "run manifest"}
     for name, words in expected.items():
