@@ -137,19 +137,19 @@ def offset_surface(points: np.ndarray, normals: np.ndarray, thickness: np.ndarra
                    field: str = "fat.thickness", shown: float | None = None) -> np.ndarray:
     """Skin = muscle layer + thickness × unit normal. points, normals (F, rows, cols, 3); thickness (rows, cols).
 
-    Raises ConfigError when the offset folds the surface (a skin face turned against the layer
-    beneath: the thickness exceeds the local radius of curvature of a concave region).
+    Raises ConfigError when the offset folds the surface in any frame (a skin face turned against
+    the layer beneath: the thickness exceeds the local radius of curvature of a concave region).
     """
     skin = points + thickness[None, :, :, None] * normals
     faces = grid_faces(points.shape[1], points.shape[2])
-    for frame in (0, points.shape[0] // 2, points.shape[0] - 1):
+    for frame in range(points.shape[0]):
         base_n = _face_normals(with_seam(points[frame][None])[0], faces)
         skin_n = _face_normals(with_seam(skin[frame][None])[0], faces)
         cos = np.einsum("fk,fk->f", base_n, skin_n)
         if np.any(cos < FOLD_COSINE):
             worst = float(thickness.max() * 1e3)
             raise ConfigError(field, f"not fold the skin (a {worst:.1f} mm layer turns "
-                                     f"{int((cos < FOLD_COSINE).sum())} faces inside out)",
+                                     f"{int((cos < FOLD_COSINE).sum())} faces inside out at frame {frame})",
                               shown if shown is not None else worst)
     return skin
 

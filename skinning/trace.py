@@ -10,7 +10,9 @@ ribs, sternum and spine, or a secondary soft body) by affine coordinates in the 
 with a, b, c the triangle's corners in the current frame and n its unit normal. A point on the
 triangle has s = 0 and w in the triangle; rigid corners (three anchors on one bone) make p a rigid
 point of that bone; soft corners make it a barycentric point of the soft surface. Points beyond every
-surface (the neck above the ribcage) use the nearest triangle with w outside it and s != 0.
+surface (the neck above the ribcage) use the nearest rigid triangle with w outside it and s != 0;
+points bridging a hollow above the surface their ray hit ride the hit point, carried out to the
+bridge by a fixed vector.
 
 Bindings are found by casting horizontal rays outward from the torso's axis at the rest frame (the
 recording's first frame: the end of an exhale) and keeping the outermost hit.
@@ -82,7 +84,8 @@ class TraceBinding:
     """Per trace vertex (V = rows x columns, row-major): which mesh and triangle, and where on it.
 
     mesh (V,) index into MESH_NAMES; corners (V, 3) vertex indices into that mesh; weights (V, 2)
-    affine coordinates w1, w2 along (b - a), (c - a); offset (V,) [m] along the unit normal.
+    affine coordinates w1, w2 along (b - a), (c - a); offset (V,) [m] along the unit normal; carry
+    (V, 3) [m] a fixed vector added as is (the bridge from a surface point out to the envelope).
     """
 
     grid: TraceGrid
@@ -90,6 +93,7 @@ class TraceBinding:
     corners: np.ndarray
     weights: np.ndarray
     offset: np.ndarray
+    carry: np.ndarray
 
     @property
     def count(self) -> int:
@@ -217,8 +221,21 @@ def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndar
         tri_idx[free] = candidates[np.argmin(d2, axis=1)]
     weights, offset = _affine_coordinates(targets, tris_all[tri_idx])
     offset[on_surface] = 0.0  # exactly on the surface
+    # A point bridging a hollow (raised to the envelope above the surface its ray hit) rides that hit
+    # point, carried by the fixed vector out to the envelope. Bound by its normal offset instead,
+    # it would swing with the triangle's tilt, amplified by a lever of up to 10 cm over the
+    # shoulders, and fold the skin where neighbours on other triangles do not swing with it.
+    bridge = hit & ~on_surface & ~free
+    carry = np.zeros_like(targets)
+    if bridge.any():
+        weights[bridge] = uv[bridge]
+        offset[bridge] = 0.0
+        tri = tris_all[tri_idx[bridge]]
+        foot = tri[:, 0] + uv[bridge, 0:1] * (tri[:, 1] - tri[:, 0]) + uv[bridge, 1:2] * (tri[:, 2] - tri[:, 0])
+        carry[bridge] = targets[bridge] - foot
     return TraceBinding(grid=grid, mesh=owner_all[tri_idx].astype(np.int8),
-                        corners=faces_all[tri_idx].astype(np.int64), weights=weights, offset=offset)
+                        corners=faces_all[tri_idx].astype(np.int64), weights=weights, offset=offset,
+                        carry=carry)
 
 
 def trace_positions(binding: TraceBinding, frames: dict[str, np.ndarray]) -> np.ndarray:
@@ -237,5 +254,6 @@ def trace_positions(binding: TraceBinding, frames: dict[str, np.ndarray]) -> np.
         n = np.cross(e1, e2)
         n /= np.linalg.norm(n, axis=2, keepdims=True)
         w = binding.weights[sel]
-        out[:, sel] = a + w[None, :, 0:1] * e1 + w[None, :, 1:2] * e2 + binding.offset[sel][None, :, None] * n
+        out[:, sel] = (a + w[None, :, 0:1] * e1 + w[None, :, 1:2] * e2 + binding.offset[sel][None, :, None] * n
+                       + binding.carry[sel][None])
     return out

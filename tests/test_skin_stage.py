@@ -128,3 +128,20 @@ def test_same_recording_twice_gives_identical_clips(skins, tmp_path):
     first.clip.save_npz(tmp_path / "a.npz")
     second.clip.save_npz(tmp_path / "b.npz")
     assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
+def test_a_forced_exhale_skins_without_folds_or_self_intersections():
+    """The hardest breath: the rectus collapses the belly and the upper cage swings most. Every frame
+    passes the fold check (make_skin checks them all), and the skin at the frame farthest from rest
+    is still a two-manifold mesh that does not cut through itself."""
+    rec = simulate(build_torso(load_anatomy()), load_style("forced_exhale"), seconds=SECONDS, fps=FPS)
+    result = make_skin(rec, load_skin_config())
+    frames = result.skin.frames
+    far = int(np.argmax(np.linalg.norm(frames - frames[:1], axis=2).max(axis=1)))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=frames[far].astype(np.float64), face_matrix=result.skin.faces))
+    ms.meshing_merge_close_vertices(threshold=pymeshlab.PercentageValue(0.001))  # weld the UV seam
+    assert ms.get_topological_measures()["is_mesh_two_manifold"]
+    ms.compute_selection_by_self_intersections_per_face()
+    assert ms.current_mesh().selected_face_number() == 0
+    assert result.metrics["max_offset_mm"] > 20.0   # it is a big motion: the check is not vacuous
