@@ -260,14 +260,22 @@ class _TorsoLayout:
 
     def rib_rings(self) -> None:
         """The points of every rib ring, each bound to the bone beneath it (spine at the back,
-        sternum between the true ribs' ends, else the rib), and the thorax's apex above rib 1."""
+        sternum in front of the ribs' anterior ends, else the rib), and the thorax's apex above rib 1."""
         def binding(k: int, theta: float) -> int:
             th_head, _ = self.rib_span[k]
             x_dir = math.sin(theta)
             if abs(theta - math.pi) < (math.pi - th_head):
                 return self.spine_id
-            if (k < STERNAL_RIBS and math.cos(theta) > 0
-                    and abs(self.rings[k].a * x_dir) < self.rib_cfg["front_end_x"][k]):
+            # In front of a rib's anterior end the ring is costal cartilage, which ends on the sternum:
+            # directly for ribs 1-7, through the cartilage above (the costal arch up to the xiphoid) for
+            # the false ribs 8-10. Bound to the rib instead, a false-rib ring's front rides a rigid lever
+            # reaching up to 9 cm past the rib's anterior end and swings sideways with the rib's
+            # bucket-handle turn: ring 10, the gut's rim, opened 2 cm at the front midline in a calm
+            # breath (its left and right points 10 mm sideways each), widening the upper abdomen and
+            # drawing the navel in (casual: front midline out 3.7 mm then in 4.1 mm, correlation with
+            # lung volume 0.0). On the sternum the rim's front moves up and forward with the xiphoid,
+            # 3-5 mm, and the ribs alone draw the navel in 1.9 mm instead of 5.2 mm.
+            if math.cos(theta) > 0 and abs(self.rings[k].a * x_dir) < self.rib_cfg["front_end_x"][k]:
                 return self.sternum_id
             return self.rib_id(k, 1.0 if x_dir > 0 else -1.0)
 

@@ -49,10 +49,6 @@ def test_deep_breath_moves_more_than_casual_at_every_landmark(skins):
         assert deep[f"{name}_motion_mm"] > casual[f"{name}_motion_mm"], name
 
 
-@pytest.mark.xfail(strict=True, reason="not reached yet: at the navel's front midline the skin moves out "
-                   "while the diaphragm descends (first 0.4 s) and back in while the ribs go on lifting "
-                   "the upper abdomen (the ribs alone draw the lower belly in by about 6 mm); correlation "
-                   "with lung volume about 0.0. The belly's cross-section does grow with the breath.")
 def test_abdominal_wall_moves_outward_during_inhale(skins):
     m = skins["casual"][1].metrics
     assert m["abdomen_outward_lung_correlation"] > 0.5
