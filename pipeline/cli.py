@@ -332,7 +332,7 @@ def _surface_stage(folder: Path, skin_cfg: Any, quiet: bool) -> int:
     recording = _load_recording(str(folder / RECORDING_FILE))
     secondary = _load_npz_value(SecondaryRecording, str(folder / SECONDARY_FILE), "secondary", SECONDARY_FILE)
     with OutputDir(folder) as out:
-        surface = make_surface(recording, secondary, skin_cfg)
+        surface = make_surface(recording, secondary, skin_cfg, progress=not quiet)
         surface.skin.save_npz(out.path(SKIN_FILE))
         save_geomdl_json(surface.rest_control_net, surface.layout, out.path(SKIN_NURBS_FILE))
     if not quiet:

@@ -134,8 +134,9 @@ def with_seam(grid: np.ndarray) -> np.ndarray:
 
 
 def offset_surface(points: np.ndarray, normals: np.ndarray, thickness: np.ndarray,
-                   field: str = "fat.thickness", shown: float | None = None) -> np.ndarray:
+                   field: str = "fat.thickness", shown: float | None = None, first_frame: int = 0) -> np.ndarray:
     """Skin = muscle layer + thickness × unit normal. points, normals (F, rows, cols, 3); thickness (rows, cols).
+    ``first_frame``: the index of ``points[0]`` in the whole recording (for the error message).
 
     Raises ConfigError when the offset folds the surface in any frame (a skin face turned against
     the layer beneath: the thickness exceeds the local radius of curvature of a concave region).
@@ -149,7 +150,7 @@ def offset_surface(points: np.ndarray, normals: np.ndarray, thickness: np.ndarra
         if np.any(cos < FOLD_COSINE):
             worst = float(thickness.max() * 1e3)
             raise ConfigError(field, f"not fold the skin (a {worst:.1f} mm layer turns "
-                                     f"{int((cos < FOLD_COSINE).sum())} faces inside out at frame {frame})",
+                                     f"{int((cos < FOLD_COSINE).sum())} faces inside out at frame {first_frame + frame})",
                               shown if shown is not None else worst)
     return skin
 

@@ -35,6 +35,8 @@ from .offsets import make_loop
 from .trace import TraceBinding, TraceGrid, bind_trace_grid, trace_positions
 
 #: Skin landmarks: name → (u, rest height y [m]); u = 0 front midline, 0.25 left side, 0.5 back.
+SURFACE_CHUNK_FRAMES = 150   #: output frames traced, fitted and offset at once (5 s at 30 fps)
+
 LANDMARKS = {
     "upper_chest": (0.0, 0.47),      # over the sternum at the second rib (De Groote 1997)
     "lower_chest": (0.0, 0.33),      # over the xiphoid
@@ -148,15 +150,17 @@ class SurfaceResult:
     trace_rest: np.ndarray         #: (rows, columns, 3) [m] trace vertices at the first output frame
 
 
-def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinConfig) -> SurfaceResult:
-    """Steps 2-4, the ``skin`` stage: trace vertices, one NURBS per output frame, the fat layer."""
+def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinConfig,
+                 progress: bool = False) -> SurfaceResult:
+    """Steps 2-4, the ``skin`` stage: trace vertices, one NURBS per output frame, the fat layer;
+    ``progress`` shows a progress bar over chunks of frames."""
     style, anatomy = check_recording(recording)
     if secondary.time.shape != recording.time.shape or not np.array_equal(secondary.time, recording.time):
         raise ConfigError("secondary", "be made from this recording (the same frame times)",
                           f"{secondary.time.shape[0]} frames against {recording.frame_count}")
     model = build_torso(anatomy)
 
-    # ---- 2. trace vertices at the output frames --------------------------------------------------
+    # ---- 2. trace vertices, bound once at the first frame ------------------------------------------
     t_rec = recording.time
     t_out = np.arange(0.0, t_rec[-1] - t_rec[0] + 1e-9, 1.0 / cfg.fps) + t_rec[0]
     mesh_frames = {"gut": recording.gut_vertices, "thorax": recording.thorax_vertices}
@@ -170,33 +174,53 @@ def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinC
     anchor = nodes < model.anchor_count
     on_spine[anchor] = np.array(model.body_names)[model.anchor_body[nodes[anchor]]] == "spine"
     binding = bind_trace_grid(cfg.trace, rest, {"thorax": on_spine[recording.thorax_faces].all(axis=1)})
-    out_frames = {n: _resample_linear(v, t_rec, t_out) for n, v in mesh_frames.items()}
-    trace = trace_positions(binding, out_frames).reshape(len(t_out), cfg.trace.rows, cfg.trace.columns, 3)
-
-    # ---- 3. NURBS per frame, one operator for all ----------------------------------------------------
-    layout = SurfaceLayout.for_grid(trace[0], cfg.control_columns, cfg.control_rows)
-    fitter = SurfaceFitter(layout)
-    ctrl = fitter.fit(trace)
+    rows, columns = cfg.trace.rows, cfg.trace.columns
     u = np.arange(cfg.u_resolution) / cfg.u_resolution
     v = np.linspace(0.0, 1.0, cfg.v_resolution)
-    points, du, dv = fitter.sampler(u, v, max_order=1).evaluate_with_derivatives(ctrl)
-    normal = surface_normals(du, dv)
+    vertex_count = cfg.v_resolution * (cfg.u_resolution + 1)
+    frames, normals, tangents = (np.empty((len(t_out), vertex_count, 3), dtype=np.float32) for _ in range(3))
+    # Steps 2-4 go through the output frames in chunks: memory stays bounded for long recordings, and
+    # each chunk is still one batched fit
+    chunks = [slice(s, min(s + SURFACE_CHUNK_FRAMES, len(t_out))) for s in range(0, len(t_out), SURFACE_CHUNK_FRAMES)]
+    if progress:
+        from tqdm import tqdm
+        chunks = tqdm(chunks, unit="chunk", desc="skin surface", leave=False, mininterval=0.5)
+    for chunk in chunks:
+        # ---- 2. trace vertices at the chunk's output frames ------------------------------------------
+        t_chunk = t_out[chunk]
+        trace = trace_positions(binding, {n: _resample_linear(f, t_rec, t_chunk) for n, f in mesh_frames.items()})
+        trace = trace.reshape(len(t_chunk), rows, columns, 3)
 
-    # ---- 4. fat layer and mesh ------------------------------------------------------------------------
-    centre = points[0].mean(axis=1, keepdims=True)              # (rows, 1, 3) row centres at rest
-    radius = np.linalg.norm((points[0] - centre)[..., [0, 2]], axis=-1)
-    thickness = thickness_map(cfg.fat, u, v, radius)
-    skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness)
-    tangent = du / np.linalg.norm(du, axis=-1, keepdims=True)
-    skin = SkinFrames(time=t_out, frames=with_seam(skin_grid).astype(np.float32),
-                      normals=with_seam(normal).astype(np.float32), tangents=with_seam(tangent).astype(np.float32),
+        # ---- 3. NURBS per frame, one operator for all (parameters and knots from the first frame) ------
+        if chunk.start == 0:
+            trace_rest = trace[0]
+            layout = SurfaceLayout.for_grid(trace_rest, cfg.control_columns, cfg.control_rows)
+            fitter = SurfaceFitter(layout)
+            sampler = fitter.sampler(u, v, max_order=1)
+        ctrl = fitter.fit(trace)
+        if chunk.start == 0:
+            rest_control_net = ctrl[0]
+        points, du, dv = sampler.evaluate_with_derivatives(ctrl)
+        normal = surface_normals(du, dv)
+
+        # ---- 4. fat layer and mesh --------------------------------------------------------------------
+        if chunk.start == 0:
+            centre = points[0].mean(axis=1, keepdims=True)              # (rows, 1, 3) row centres at rest
+            radius = np.linalg.norm((points[0] - centre)[..., [0, 2]], axis=-1)
+            thickness = thickness_map(cfg.fat, u, v, radius)
+        skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness, first_frame=chunk.start)
+        frames[chunk] = with_seam(skin_grid)
+        normals[chunk] = with_seam(normal)
+        tangents[chunk] = with_seam(du / np.linalg.norm(du, axis=-1, keepdims=True))
+    skin = SkinFrames(time=t_out, frames=frames, normals=normals, tangents=tangents,
                       lung_volume_l=np.interp(t_out, t_rec, recording.lung_volume_l),
                       faces=grid_faces(cfg.v_resolution, cfg.u_resolution), uv=grid_uv(u, v),
                       rows=cfg.v_resolution, columns=cfg.u_resolution,
                       meta={"style": style.to_mapping(), "fps": cfg.fps, "rows": cfg.v_resolution,
                             "columns": cfg.u_resolution, "skin_config": cfg.source,
                             "secondary_volume_error_max": secondary.volume_error_max})
-    return SurfaceResult(skin=skin, rest_control_net=ctrl[0], layout=layout, binding=binding, trace_rest=trace[0])
+    return SurfaceResult(skin=skin, rest_control_net=rest_control_net, layout=layout, binding=binding,
+                         trace_rest=trace_rest)
 
 
 def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
@@ -227,7 +251,7 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
 def make_skin(recording: Recording, cfg: SkinConfig, progress: bool = False) -> SkinResult:
     """The secondary, skin and offsets stages in one (what ``tidal skin`` runs); ``progress`` shows a
     progress bar over the secondary layer, the long part."""
-    surface = make_surface(recording, make_secondary(recording, progress=progress), cfg)
+    surface = make_surface(recording, make_secondary(recording, progress=progress), cfg, progress=progress)
     clip = make_clip(surface.skin, cfg)
     return SkinResult(skin=surface.skin, clip=clip, rest_control_net=surface.rest_control_net,
                       layout=surface.layout, binding=surface.binding, trace_rest=surface.trace_rest,
