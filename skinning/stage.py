@@ -15,6 +15,7 @@ runs all three (``tidal skin``). Steps (paper Sec. 8 and "characters on the run"
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -179,39 +180,38 @@ def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinC
     v = np.linspace(0.0, 1.0, cfg.v_resolution)
     vertex_count = cfg.v_resolution * (cfg.u_resolution + 1)
     frames, normals, tangents = (np.empty((len(t_out), vertex_count, 3), dtype=np.float32) for _ in range(3))
+
+    def trace_at(times: np.ndarray) -> np.ndarray:   # (len(times), rows, columns, 3) [m]
+        meshes_then = {n: _resample_linear(f, t_rec, times) for n, f in mesh_frames.items()}
+        return trace_positions(binding, meshes_then).reshape(len(times), rows, columns, 3)
+
+    # ---- 3. NURBS: parameters, knots and the fat map are fixed for the clip, from its first frame ----
+    trace_rest = trace_at(t_out[:1])[0]
+    layout = SurfaceLayout.for_grid(trace_rest, cfg.control_columns, cfg.control_rows)
+    fitter = SurfaceFitter(layout)
+    sampler = fitter.sampler(u, v, max_order=1)
+    rest_control_net = fitter.fit(trace_rest[None])[0]
+    rest_surface = sampler.evaluate(rest_control_net[None])[0]
+    centre = rest_surface.mean(axis=1, keepdims=True)              # (rows, 1, 3) row centres at rest
+    thickness = thickness_map(cfg.fat, u, v, np.linalg.norm((rest_surface - centre)[..., [0, 2]], axis=-1))
+
     # Steps 2-4 go through the output frames in chunks: memory stays bounded for long recordings, and
-    # each chunk is still one batched fit
+    # each chunk is still one batched fit (one precomputed operator)
     chunks = [slice(s, min(s + SURFACE_CHUNK_FRAMES, len(t_out))) for s in range(0, len(t_out), SURFACE_CHUNK_FRAMES)]
-    if progress:
+    if progress:   # on a terminal only (disable=None), and closed even when a fold check refuses
         from tqdm import tqdm
-        chunks = tqdm(chunks, unit="chunk", desc="skin surface", leave=False, mininterval=0.5)
-    for chunk in chunks:
-        # ---- 2. trace vertices at the chunk's output frames ------------------------------------------
-        t_chunk = t_out[chunk]
-        trace = trace_positions(binding, {n: _resample_linear(f, t_rec, t_chunk) for n, f in mesh_frames.items()})
-        trace = trace.reshape(len(t_chunk), rows, columns, 3)
-
-        # ---- 3. NURBS per frame, one operator for all (parameters and knots from the first frame) ------
-        if chunk.start == 0:
-            trace_rest = trace[0]
-            layout = SurfaceLayout.for_grid(trace_rest, cfg.control_columns, cfg.control_rows)
-            fitter = SurfaceFitter(layout)
-            sampler = fitter.sampler(u, v, max_order=1)
-        ctrl = fitter.fit(trace)
-        if chunk.start == 0:
-            rest_control_net = ctrl[0]
-        points, du, dv = sampler.evaluate_with_derivatives(ctrl)
-        normal = surface_normals(du, dv)
-
-        # ---- 4. fat layer and mesh --------------------------------------------------------------------
-        if chunk.start == 0:
-            centre = points[0].mean(axis=1, keepdims=True)              # (rows, 1, 3) row centres at rest
-            radius = np.linalg.norm((points[0] - centre)[..., [0, 2]], axis=-1)
-            thickness = thickness_map(cfg.fat, u, v, radius)
-        skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness, first_frame=chunk.start)
-        frames[chunk] = with_seam(skin_grid)
-        normals[chunk] = with_seam(normal)
-        tangents[chunk] = with_seam(du / np.linalg.norm(du, axis=-1, keepdims=True))
+        chunk_bar = tqdm(chunks, unit="chunk", desc="skin surface", leave=False, mininterval=0.5, disable=None)
+    else:
+        chunk_bar = contextlib.nullcontext(chunks)
+    with chunk_bar as chunk_iter:
+        for chunk in chunk_iter:
+            points, du, dv = sampler.evaluate_with_derivatives(fitter.fit(trace_at(t_out[chunk])))
+            normal = surface_normals(du, dv)
+            # ---- 4. fat layer and mesh ----------------------------------------------------------------
+            skin_grid = offset_surface(points, normal, thickness, shown=cfg.fat.thickness, first_frame=chunk.start)
+            frames[chunk] = with_seam(skin_grid)
+            normals[chunk] = with_seam(normal)
+            tangents[chunk] = with_seam(du / np.linalg.norm(du, axis=-1, keepdims=True))
     skin = SkinFrames(time=t_out, frames=frames, normals=normals, tangents=tangents,
                       lung_volume_l=np.interp(t_out, t_rec, recording.lung_volume_l),
                       faces=grid_faces(cfg.v_resolution, cfg.u_resolution), uv=grid_uv(u, v),
