@@ -121,17 +121,30 @@ def reconstruct(basis: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 
 def as_blend_shapes(basis: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rescale a basis into blend shapes: each shape becomes the offset at full weight.
+    """Turn a basis into blend shapes whose weights run from 0 to 1.
 
-    Shape k is multiplied by s_k = the weight of largest magnitude over the frames (its sign
-    included) and its weights divided by s_k, so weights @ shapes is unchanged while every shape's
-    weights peak at exactly +1 and stay in [-1, 1]. Animation tools expect weights of that size
-    (some clamp them to [0, 1] or [0, 100 %]); the shapes then carry the metres.
-    Returns (shapes (K, V, 3) [m], weights (n, K), dimensionless).
+    Blender's shape-key sliders run from 0 to 1 and its glTF importer clamps imported weights to
+    them (glTF-Blender-IO issue 1364), so a basis vector whose weights change sign becomes two shapes:
+    its positive half (the offset at the largest positive weight, weighted max(w, 0) / max(w)) and
+    its negative half (the offset at the most negative weight, weighted min(w, 0) / min(w)). A vector
+    of one sign stays one shape. weights @ shapes is unchanged, every shape's weights lie in [0, 1]
+    and peak at exactly 1, and zero weights are the rest shape. Playback that interpolates weights
+    linearly between frames gives the same offsets too: between two frames on either side of zero,
+    the halves' ramps add up to the original straight line.
+
+    Returns (shapes (K', V, 3) [m], weights (n, K'), dimensionless), K <= K' <= 2K, in the basis's
+    order with a positive half before its negative half.
     """
     basis = np.asarray(basis, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
-    peak_index = np.argmax(np.abs(weights), axis=0)
-    peak = weights[peak_index, np.arange(weights.shape[1])]
-    peak = np.where(peak == 0.0, 1.0, peak)  # a shape never used keeps its scale
-    return basis * peak[:, None, None], weights / peak[None, :]
+    shapes, curves = [], []
+    for vector, w in zip(basis, weights.T):
+        high, low = w.max(initial=0.0), w.min(initial=0.0)
+        for peak in (high, low):
+            if peak != 0.0:
+                half = np.maximum(w / peak, 0.0)   # exactly 1 at the peak (x / x)
+                shapes.append(vector * peak)
+                curves.append(half)
+    if not shapes:   # nothing moves: one all-zero shape, never weighted
+        return np.zeros_like(basis[:1]), np.zeros((weights.shape[0], 1))
+    return np.stack(shapes), np.stack(curves, axis=1)

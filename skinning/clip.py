@@ -87,7 +87,8 @@ class BreathClip:
     tangent_frames (V, 3, 3): rows (tangent, bitangent, normal) at rest;
     tangent_offsets (F, V, 3) [m]: offsets along those rows (for vertex textures after skinning);
     basis (K, V, 3) [m] and weights (F, K): offsets ≈ weights @ basis within basis_max_error_m; each
-    basis shape is the offset at full weight, and its weights peak at exactly 1 (range [-1, 1]);
+    basis shape is the offset at full weight, and its weights peak at exactly 1 (tidal's clips: range
+    [0, 1], a basis vector of both signs split into two shapes; a clip from elsewhere may hold any);
     lung_volume_l (F,); fps: the playback rate, F / period_s, so F frames last exactly one breath;
     period_s; loop_seam_mm; meta: style (its TOML mapping), rows, columns, skin_config, t_start_s
     (where the loop starts in the recording), secondary_volume_error_max.

@@ -124,7 +124,8 @@ def test_bad_arguments_raise_config_error():
         reconstruct(np.zeros((3, VERTICES, 3)), np.zeros((FRAMES, 2)))
 
 
-def test_blend_shapes_keep_the_reconstruction_and_peak_at_one():
+def test_blend_shapes_keep_the_reconstruction_with_weights_from_zero_to_one():
+    """Blender clamps shape-key weights to [0, 1]: a basis vector of both signs becomes two shapes."""
     from skinning.basis import as_blend_shapes
 
     rng = np.random.default_rng(3)
@@ -132,6 +133,22 @@ def test_blend_shapes_keep_the_reconstruction_and_peak_at_one():
     offsets[0] = 0.0
     basis, weights, _ = pca_basis(offsets, k=4)
     shapes, scaled = as_blend_shapes(basis, weights)
+    two_signed = int(np.sum((weights.max(axis=0) > 0) & (weights.min(axis=0) < 0)))
+    assert two_signed > 0 and shapes.shape[0] == 4 + two_signed
     assert np.allclose(reconstruct(shapes, scaled), reconstruct(basis, weights), atol=1e-15)
-    assert np.allclose(np.abs(scaled).max(axis=0), 1.0)
-    assert np.all(scaled[np.argmax(np.abs(scaled), axis=0), np.arange(4)] == 1.0)
+    assert scaled.min() >= 0.0 and np.all(scaled.max(axis=0) == 1.0)
+    assert np.all(scaled[0] == 0.0)                     # the rest frame: every weight zero
+    # what an engine plays between two frames (weights interpolated linearly) is unchanged as well
+    mid = 0.5 * (scaled[:-1] + scaled[1:])
+    assert np.allclose(reconstruct(shapes, mid), reconstruct(basis, 0.5 * (weights[:-1] + weights[1:])),
+                       atol=1e-15)
+
+
+def test_a_one_signed_basis_vector_stays_one_shape():
+    from skinning.basis import as_blend_shapes
+
+    vector = np.ones((1, 5, 3)) / np.sqrt(15.0)
+    weights = np.array([[0.0], [0.002], [0.004], [0.001]])
+    shapes, scaled = as_blend_shapes(vector, weights)
+    assert shapes.shape == (1, 5, 3) and np.allclose(shapes[0], 0.004 * vector[0])
+    assert np.allclose(scaled[:, 0], [0.0, 0.5, 1.0, 0.25])

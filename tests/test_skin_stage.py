@@ -141,3 +141,10 @@ def test_a_forced_exhale_skins_without_folds_or_self_intersections():
     ms.compute_selection_by_self_intersections_per_face()
     assert ms.current_mesh().selected_face_number() == 0
     assert result.metrics["max_offset_mm"] > 20.0   # it is a big motion: the check is not vacuous
+
+
+def test_blend_shape_weights_run_from_zero_to_one(skins):
+    """What Blender's shape-key sliders accept (it clamps imported weights to [0, 1])."""
+    clip = skins["casual"][1].clip
+    assert clip.weights.min() >= 0.0 and np.all(clip.weights.max(axis=0) == 1.0)
+    assert np.all(clip.weights[0] == 0.0)
