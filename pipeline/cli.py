@@ -366,7 +366,7 @@ def _offsets_stage(folder: Path, skin_cfg: Any, quiet: bool) -> int:
 def _print_clip_summary(metrics: dict[str, Any], fps: float) -> None:
     m = metrics
     print(f"offsets: {m['vertices']} vertices, loop of {m['frames']} frames at {fps:g} fps "
-          f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_shapes']} basis shapes "
+          f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_components']} basis components in {m['basis_shapes']} shapes "
           f"(largest error {m['basis_max_error_mm']:.3f} mm)")
 
 

@@ -119,6 +119,8 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle)
         "tidal_volume_per_cycle_l": vt.tolist(),
         "tidal_volume_variation": float((vt.max() - vt.min()) / vt.mean()) if vt.mean() > 0 else float("nan"),
         "end_expiratory_volume_l": float(eev.mean()),
+        # no target: people breathing calmly peak near 0.5 L/s (the step-driven dome makes more)
+        "peak_inspiratory_flow_l_s": float(np.max(np.gradient(lung_s, 1.0 / rec.fps))),
         "breath_rate_bpm": breath_rate_bpm(rec.time[steady], lung_s),
         "gut_volume_error_max": float(np.max(np.abs(rec.gut_volume_l / gut_rest - 1.0))),
         "diaphragm_excursion_cm": float(np.mean([np.ptp(dome[s]) for s in spans]) * 100.0),

@@ -91,7 +91,8 @@ class BreathClip:
     [0, 1], a basis vector of both signs split into two shapes; a clip from elsewhere may hold any);
     lung_volume_l (F,); fps: the playback rate, F / period_s, so F frames last exactly one breath;
     period_s; loop_seam_mm; meta: style (its TOML mapping), rows, columns, skin_config, t_start_s
-    (where the loop starts in the recording), secondary_volume_error_max.
+    (where the loop starts in the recording), secondary_volume_error_max, basis_components (the PCA
+    vectors before they were split into halves).
     """
 
     rest_points: np.ndarray

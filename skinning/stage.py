@@ -232,8 +232,9 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
     except ValueError as err:   # the breath does not repeat within the recording
         raise ConfigError("--recording", "hold a whole breath from one end of exhale to the next", str(err)) from None
     basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
+    components = int(basis.shape[0])
     basis, weights = as_blend_shapes(basis, weights)
-    meta = {"style": style.to_mapping(), "rows": skin.rows, "columns": skin.columns,
+    meta = {"style": style.to_mapping(), "rows": skin.rows, "columns": skin.columns, "basis_components": components,
             "skin_config": cfg.source, "t_start_s": loop.t_start,
             "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
     return BreathClip(rest_points=np.asarray(loop.rest_points), faces=skin.faces, uv=skin.uv,
@@ -275,7 +276,8 @@ def skin_target_rows(metrics: dict, style_name: str) -> list[tuple[str, str, str
          "moves out with the inhale (casual)", m["abdomen_outward_lung_correlation"] > 0.5 if calm else None),
         ("loop seam", f"{m['loop_seam_mm']:.4f} mm", f"≤ {LOOP_SEAM_LIMIT_MM:g} mm",
          m["loop_seam_mm"] <= LOOP_SEAM_LIMIT_MM),
-        ("blend-shape reconstruction", f"{m['basis_shapes']} shapes, {m['basis_max_error_mm']:.3f} mm",
+        ("blend-shape reconstruction", f"{m['basis_components']} components in {m['basis_shapes']} shapes, "
+                                       f"{m['basis_max_error_mm']:.3f} mm",
          f"≤ {BASIS_LIMIT_MM:g} mm", m["basis_max_error_mm"] <= BASIS_LIMIT_MM + 1e-9),
     ]
 
@@ -297,6 +299,7 @@ def skin_metrics(clip: BreathClip) -> dict:
     marks = landmark_vertices(clip)
     out: dict[str, Any] = {"frames": clip.frame_count, "vertices": int(clip.rest_points.shape[0]),
                            "basis_shapes": int(clip.basis.shape[0]),
+                           "basis_components": int(clip.meta.get("basis_components", clip.basis.shape[0])),
                            "basis_max_error_mm": clip.basis_max_error_m * 1e3, "loop_seam_mm": clip.loop_seam_mm}
     for name, k in marks.items():
         d = clip.offsets[:, k]

@@ -113,7 +113,9 @@ def test_morph_targets_and_animation_rebuild_every_frame(clip, tmp_path):
     bound = clip.basis_max_error_m + FLOAT32_M
     worst = 0.0
     for f in range(frames):
-        w = sample_weights(glb, f / fps)
+        # at the keyframe's stored time: glTF times are float32, and between f / fps and its float32
+        # (up to 1.1e-7 s apart) a weight ramping 0.8 per frame moves 2.6e-6, over the tolerance
+        w = sample_weights(glb, float(np.float32(f / fps)))
         np.testing.assert_allclose(w, clip.weights[f], rtol=0,
                                    atol=FLOAT32_REL * max(1.0, np.abs(clip.weights).max()))
         rebuilt = rest + np.einsum("k,kvc->vc", w, targets)

@@ -1,7 +1,7 @@
 """The four published styles, unchanged, against DESIGN.md's physiology table (every row a test).
 
 Each preset is simulated once per session (a few steady breaths after the default warm-up: the
-cycle-to-cycle variation is below 0.1 %, so more breaths decide the same), then every target row
+cycle-to-cycle variation is below 1 %, so more breaths decide the same), then every target row
 that applies to it must be met. The casual run is the baseline of the panting and forced-exhale rows.
 """
 from __future__ import annotations
@@ -32,6 +32,12 @@ def runs(model):
         rec = simulate(model, style, seconds=BREATHS * style.period_s, fps=60.0)
         out[name] = (style, rec, compute_metrics(rec, model, style))
     return out
+
+
+def test_calm_peak_inspiratory_flow_is_near_a_persons(runs):
+    """Quiet breathing peaks near 0.5 L/s (30 L/min); the diaphragm's drive ramps up through the
+    inhale (activation rise 3 s), so the published step does not make a hiccup of it."""
+    assert 0.3 <= runs["casual"][2]["peak_inspiratory_flow_l_s"] <= 1.0
 
 
 @pytest.mark.parametrize("name", STYLES)

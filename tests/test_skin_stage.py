@@ -78,7 +78,8 @@ def test_basis_reconstructs_every_frame(skins):
     err = np.linalg.norm(reconstruct(clip.basis, clip.weights) - clip.offsets, axis=2).max()
     assert err <= BASIS_LIMIT_M
     assert err == pytest.approx(clip.basis_max_error_m, rel=1e-9)
-    assert 1 <= clip.basis.shape[0] <= 24
+    components = clip.meta["basis_components"]      # PCA vectors; each is one or two shapes (its halves)
+    assert 1 <= components <= 24 and components <= clip.basis.shape[0] <= 2 * components
 
 
 def test_tangent_offsets_rotate_back_to_rest_frame_offsets(skins):
