@@ -174,7 +174,13 @@ def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinC
     on_spine = np.zeros(len(nodes), dtype=bool)
     anchor = nodes < model.anchor_count
     on_spine[anchor] = np.array(model.body_names)[model.anchor_body[nodes[anchor]]] == "spine"
-    binding = bind_trace_grid(cfg.trace, rest, {"thorax": on_spine[recording.thorax_faces].all(axis=1)})
+    # the diaphragm is inside the body: the skin rides the cage and the abdominal wall, never the dome
+    # (gut faces with a dome vertex, and the lung cavity's floor: thorax faces on gut vertices)
+    in_dome = np.zeros(recording.gut_vertices.shape[1], dtype=bool)
+    in_dome[model.dome_vertices] = True
+    hidden = {"gut": in_dome[recording.gut_faces].any(axis=1),
+              "thorax": (nodes >= model.anchor_count)[recording.thorax_faces].any(axis=1)}
+    binding = bind_trace_grid(cfg.trace, rest, {"thorax": on_spine[recording.thorax_faces].all(axis=1)}, hidden)
     rows, columns = cfg.trace.rows, cfg.trace.columns
     u = np.arange(cfg.u_resolution) / cfg.u_resolution
     v = np.linspace(0.0, 1.0, cfg.v_resolution)

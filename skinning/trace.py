@@ -151,23 +151,29 @@ def _affine_coordinates(points: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray
 
 
 def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndarray]],
-                    rigid_faces: dict[str, np.ndarray] | None = None) -> TraceBinding:
+                    rigid_faces: dict[str, np.ndarray] | None = None,
+                    hidden_faces: dict[str, np.ndarray] | None = None) -> TraceBinding:
     """Bind every trace vertex of ``grid`` to the outermost surface under it.
 
     meshes: name (in MESH_NAMES) → (rest vertices (N, 3) [m], faces (M, 3), outward winding).
     rigid_faces: name → (M,) bool, the faces whose corners all ride one bone (the spine). Points
     that lie on no surface (the neck) bind to the nearest of those: affine coordinates outside a
     triangle amplify its deformation, which only a rigid triangle does not have.
+    hidden_faces: name → (M,) bool, faces no trace vertex rides (the diaphragm: inside the body, even
+    where the model, which has no contact between dome and ribs, lets it touch the cage's front).
     """
     names = [n for n in MESH_NAMES if n in meshes]
-    tris, owner, local_faces = [], [], []
+    tris, owner, local_faces, rigid = [], [], [], []
     for mi, name in enumerate(MESH_NAMES):
         if name not in meshes:
             continue
         verts, faces = meshes[name]
-        tris.append(verts[faces])
-        owner.append(np.full(len(faces), mi))
-        local_faces.append(faces)
+        shown = ~np.asarray((hidden_faces or {}).get(name, np.zeros(len(faces), dtype=bool)), dtype=bool)
+        tris.append(verts[faces[shown]])
+        owner.append(np.full(int(shown.sum()), mi))
+        local_faces.append(faces[shown])
+        if rigid_faces:
+            rigid.append(np.asarray(rigid_faces.get(name, np.zeros(len(faces), dtype=bool)), dtype=bool)[shown])
     tris_all = np.concatenate(tris)
     owner_all = np.concatenate(owner)
     faces_all = np.concatenate(local_faces)
@@ -212,8 +218,7 @@ def bind_trace_grid(grid: TraceGrid, meshes: dict[str, tuple[np.ndarray, np.ndar
         centroids = tris_all.mean(axis=1)
         allowed = np.ones(len(tris_all), dtype=bool)
         if rigid_faces:
-            allowed = np.concatenate([np.asarray(rigid_faces.get(n, np.zeros(len(meshes[n][1]), bool)))
-                                      for n in MESH_NAMES if n in meshes])
+            allowed = np.concatenate(rigid)
             if not allowed.any():
                 allowed[:] = True
         candidates = np.flatnonzero(allowed)
