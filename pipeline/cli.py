@@ -235,7 +235,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         skin_cfg = config.load_skin_config(None, skin_sets)
         single = args.style != ALL_STYLES and args.out
         folder = Path(args.out) if single else root / _folder_name(style.name)
-        plans.append((name, style, anatomy, skin_cfg, style_sets, anatomy_sets, skin_sets, folder))
+        plans.append((name, style, anatomy, skin_cfg, style_sets, anatomy_sets, folder))
     for plan in plans:
         folder = plan[-1]
         folder.mkdir(parents=True, exist_ok=True)
@@ -262,7 +262,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _run_stages(args, seconds, fps, warmup, name, style, anatomy, skin_cfg, style_sets, anatomy_sets, skin_sets,
+def _run_stages(args, seconds, fps, warmup, name, style, anatomy, skin_cfg, style_sets, anatomy_sets,
                 folder) -> int:
     """simulate → secondary → skin → offsets → export into ``folder``; each stage runs only when its
     key (its config, the bytes of its inputs and its code) differs from the manifest's."""
