@@ -79,9 +79,7 @@ class Recording:
     def load_npz(cls, path: str | Path) -> "Recording":
         """Read a recording written by ``save_npz``. Raises ValueError if it is not one."""
         with np.load(path, allow_pickle=False) as data:
-            fmt = str(data["format"]) if "format" in data else None
-            if fmt != RECORDING_FORMAT:
-                raise ValueError(f"recording format must be {RECORDING_FORMAT!r}, got {fmt!r}")
+            check_format(data, RECORDING_FORMAT, path)
             kwargs = {}
             for f in fields(cls):
                 if f.name == "timing":
@@ -97,6 +95,13 @@ class Recording:
                         raise ValueError(f"recording array {f.name!r} must be present, got none")
                     kwargs[f.name] = data[f.name]
         return cls(**kwargs)
+
+
+def check_format(data, expected: str, path: str | Path) -> None:
+    """ValueError unless the opened .npz ``data`` says it holds ``expected`` (its ``format`` array)."""
+    found = str(data["format"]) if "format" in data else None
+    if found != expected:
+        raise ValueError(f"{Path(path).name} format must be {expected!r}, got {found!r}")
 
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:

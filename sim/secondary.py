@@ -21,7 +21,7 @@ import numpy as np
 from .anatomy import signed_volume_np as _volume
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .model import TorsoModel
-from .recording import Recording, write_npz
+from .recording import Recording, check_format, write_npz
 from .simulate import SimulationDiverged
 from .soft import integrate_vertices, pressure_forces
 
@@ -103,9 +103,7 @@ class SecondaryRecording:
     def load_npz(cls, path: str | Path) -> "SecondaryRecording":
         """Read a file written by ``save_npz``; ValueError naming what is wrong when it is not one."""
         with np.load(path, allow_pickle=False) as data:
-            found = str(data["format"]) if "format" in data else None
-            if found != SECONDARY_FORMAT:
-                raise ValueError(f"{Path(path).name} format must be {SECONDARY_FORMAT!r}, got {found!r}")
+            check_format(data, SECONDARY_FORMAT, path)
 
             def need(name: str) -> np.ndarray:
                 if name not in data:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.recording import write_npz
+from sim.recording import check_format, write_npz
 
 SKIN_FORMAT = "tidal.skin/2"
 CLIP_FORMAT = "tidal.clip/1"
@@ -32,9 +32,7 @@ def _save(obj, path: str | Path, fmt: str) -> None:
 
 def _load(cls, path: str | Path, fmt: str):
     with np.load(path, allow_pickle=False) as data:
-        found = str(data["format"]) if "format" in data else None
-        if found != fmt:
-            raise ValueError(f"{Path(path).name} format must be {fmt!r}, got {found!r}")
+        check_format(data, fmt, path)
         kwargs = {}
         for f in fields(cls):
             if f.name + "_json" in data:
