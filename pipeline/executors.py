@@ -7,7 +7,8 @@ output, publish them (renames), then record the key and the outputs' hashes in t
 task killed at any moment leaves the old state or the new one, and the next run redoes exactly
 what is missing. :class:`LocalExecutor` runs tasks one after another in this process (``tidal
 run``, ``tidal skin``); an executor that spreads tasks over processes or machines runs the same
-:func:`run_task` in each.
+:func:`run_task` in each. Steps run with one BLAS thread (:func:`one_blas_thread`), so a task's
+bytes do not depend on how many threads the process that runs it has.
 """
 from __future__ import annotations
 
@@ -19,6 +20,20 @@ from .logs import stage_logger
 from .outputs import OutputDir
 from .stages import Manifest, Task
 from .steps import written_list
+
+
+def one_blas_thread():
+    """A context in which BLAS and LAPACK run on one thread.
+
+    A multi-threaded BLAS splits sums differently with each thread count, so an SVD (the blend-shape
+    basis) or a least-squares fit rounds differently on a 2-core laptop and on a Dask worker that
+    runs one thread: the same config would give different bytes. Every step runs on one BLAS
+    thread, so a task's outputs depend only on its key; the arrays here are small enough that
+    threads bought little.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -69,7 +84,7 @@ def run_task(task: Task, *, force: bool = False, cache: bool = True, progress: b
         manifest.forget(stage.name)
     outputs = task.outputs
     with (contextlib.nullcontext(staging) if staging is not None
-          else OutputDir(task.folder, publish_first=stage.publish_first)) as out:
+          else OutputDir(task.folder, publish_first=stage.publish_first)) as out, one_blas_thread():
         stage.function()(task.config, inputs, out, progress)
         missing = [name for name in outputs if not (out.root / name).is_file()]
         if missing:

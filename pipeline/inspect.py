@@ -142,8 +142,7 @@ def _json(path: Path) -> list[str]:
         return [f"{path.name}: tidal run manifest, stages {', '.join(sorted(data.get('stages', {})))}"]
     if isinstance(data, dict) and "tidal_volume_l" in data:
         return [f"{path.name}: simulation metrics, style {data.get('style')}, tidal volume "
-                f"{data['tidal_volume_l']:.3f} L, {data.get('breath_rate_bpm', float('nan')):.2f} b/min, "
-                f"{data.get('real_time_factor', float('nan')):.1f}x real time"]
+                f"{data['tidal_volume_l']:.3f} L, {data.get('breath_rate_bpm', float('nan')):.2f} b/min"]
     if isinstance(data, dict) and "Frame Count" in data:
         return [f"{path.name}: vertex-animation texture metadata, {data['Frame Count']} frames, "
                 f"space {data.get('space')}, layout {data.get('layout')}"]

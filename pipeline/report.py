@@ -93,9 +93,9 @@ def write_report(images: Mapping[str, Path], metrics: dict, skin_metrics: dict, 
                         for k, v in sorted(skin_metrics.items()))
     style = html.escape(str(metrics.get("style", "")))
     nan = float("nan")
-    summary = (f"{metrics.get('sim_seconds', 0):.1f} s simulated at {metrics.get('real_time_factor', nan):.1f}× "
-               f"real time;\ntidal volume {metrics.get('tidal_volume_l', nan):.3f} L at "
-               f"{metrics.get('breath_rate_bpm', nan):.2f} breaths per minute.")
+    summary = (f"{metrics.get('sim_seconds', 0):.1f} s simulated;\ntidal volume "
+               f"{metrics.get('tidal_volume_l', nan):.3f} L at {metrics.get('breath_rate_bpm', nan):.2f} "
+               "breaths per minute.")
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>tidal: {style}</title>
 <style>

@@ -19,6 +19,9 @@ CYCLE_VARIATION_LIMIT = 0.02  #: steady state: tidal volume varies < 2 % cycle t
 GUT_ERROR_BREATHING = 0.02    #: gut volume error while breathing (paper Sec. 6.2)
 GUT_ERROR_IMPACT = 0.005      #: gut volume error through a heavy impact (paper Fig. 4)
 SPEED_TARGET = 20.0           #: real-time factor on one core
+SPEED_ROW = "speed (information)"
+#: wall-clock figures of a run [s, x real time]: logged, and kept out of metrics.json (``without_timings``)
+TIMING_KEYS = ("wall_seconds", "real_time_factor", "total_wall_seconds")
 BASELINE_STYLE = "casual"     #: panting and forced exhale are judged against this style
 BASELINE_SECONDS_BREATHS = 3  #: whole breaths of the baseline run
 BASELINE_FPS = 30.0
@@ -286,10 +289,20 @@ TARGETS: tuple[Target, ...] = (
            lambda m, b: f"{100 * m['tidal_volume_variation']:.2f} % over {m['steady_state_cycles']} breaths",
            lambda m, b: m["tidal_volume_variation"] < CYCLE_VARIATION_LIMIT),
     # Speed is a property of the machine and its load, not of the breath: shown for information
-    # (verdict None), and measured against its target by `make bench`.
-    Target("speed (information)", f"a benchmark figure (make bench: ≥ {SPEED_TARGET:g}× real time)", _any,
+    # (verdict None) on the console and in the log, never in metrics.json (whose bytes depend on
+    # the inputs alone), and measured against its target by `make bench`.
+    Target(SPEED_ROW, f"a benchmark figure (make bench: ≥ {SPEED_TARGET:g}× real time)", _any,
            lambda m, b: f"{m['real_time_factor']:.1f}× real time in this run", lambda m, b: None),
 )
+
+
+def without_timings(metrics: dict) -> dict:
+    """``metrics`` without the wall-clock figures (``TIMING_KEYS`` and the speed row of its targets):
+    what metrics.json holds, so that the same inputs give the same bytes."""
+    kept = {k: v for k, v in metrics.items() if k not in TIMING_KEYS}
+    if isinstance(kept.get("targets"), list):
+        kept["targets"] = [t for t in kept["targets"] if not (isinstance(t, dict) and t.get("quantity") == SPEED_ROW)]
+    return kept
 
 
 def needs_baseline(style_name: str) -> bool:

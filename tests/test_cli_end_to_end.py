@@ -10,7 +10,7 @@ from pipeline.cli import main
 from sim.recording import Recording
 
 FILES = {"recording.npz", "metrics.json", "volume.png", "ribs.png"}
-METRIC_KEYS = {"style", "sim_seconds", "wall_seconds", "real_time_factor", "tidal_volume_l",
+METRIC_KEYS = {"style", "sim_seconds", "tidal_volume_l",
                "end_expiratory_volume_l", "breath_rate_bpm", "gut_volume_error_max", "diaphragm_excursion_cm",
                "upper_chest_motion_mm", "rib_rotation_deg", "rib_phase_lag_s", "element_counts",
                "steady_state_cycles"}
@@ -56,11 +56,11 @@ def test_simulate_writes_the_documented_files(two_runs):
 
 def test_same_command_twice_gives_identical_files(two_runs):
     a, b = two_runs
-    for name in ("recording.npz", "volume.png", "ribs.png"):
+    for name in ("recording.npz", "metrics.json", "volume.png", "ribs.png"):   # no timings in metrics.json
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
-    ma, mb = (json.loads((f / "metrics.json").read_text()) for f in (a, b))
-    timing = {"wall_seconds", "real_time_factor", "total_wall_seconds", "targets"}
-    assert {k: v for k, v in ma.items() if k not in timing} == {k: v for k, v in mb.items() if k not in timing}
+    metrics = json.loads((a / "metrics.json").read_text())
+    assert not {"wall_seconds", "real_time_factor", "total_wall_seconds"} & set(metrics)
+    assert "speed (information)" not in {t["quantity"] for t in metrics["targets"]}
 
 
 def test_prints_the_targets_table(tmp_path, capsys):

@@ -1,5 +1,8 @@
 """The ``simulate`` stage: a breath style on the torso → recording.npz, metrics.json, volume.png, ribs.png.
 
+metrics.json holds no wall-clock figures (the same inputs give the same bytes); the stage's time
+and real-time factor are in the log line and the console's target table.
+
 Panting and forced exhale are judged against calm breathing of the same torso, so for them the
 stage also simulates a few breaths of ``config.baseline`` (casual) before judging the targets.
 """
@@ -20,6 +23,7 @@ from sim.measure import (
     BASELINE_SECONDS_BREATHS,
     compute_metrics,
     target_rows,
+    without_timings,
 )
 from sim.simulate import simulate
 
@@ -49,7 +53,7 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
                           for q, m, t, ok in target_rows(metrics, baseline)]
 
     recording.save_npz(out.path(RECORDING_FILE))
-    out.write_json(METRICS_FILE, metrics)
+    out.write_json(METRICS_FILE, without_timings(metrics))   # the timings go to the log only
     plot_volume({style.name: recording}, out.path(VOLUME_PLOT_FILE))
     plot_ribs(recording, out.path(RIBS_PLOT_FILE))
     log.info(f"{style.name}: {metrics['sim_seconds']:.1f} s simulated in {metrics['wall_seconds']:.1f} s "
