@@ -49,6 +49,50 @@ export_usd_s, export_usd_mb, export_vat_s, export_vat_mb, export_gltf_s, export_
 
 Every micro-timing is the best (minimum) of 5 repetitions, measured with ``time.perf_counter``.
 Values are printed with 4 significant digits.
+
+Library figures (last; both cores; ``TIDAL_BENCH_LIBRARY=0`` skips them)
+-----------------------------------------------------------------------
+``tidal library --preset breath_space`` (``configs/libraries/breath_space.toml``, 300 volume-only
+runs of the casual style, 12 s recorded at 30 fps) into a temporary folder, about 5 minutes. This is
+the one part that uses both cores: every process it starts (``subprocess``, never this one) has its
+CPU affinity reset to all CPUs (``os.sched_setaffinity`` in ``preexec_fn``) and inherits the one
+thread per numba/OpenMP/BLAS set above, so each Dask worker is one single-threaded process. The
+bench starts the cluster itself: ``dask scheduler --scheduler-file F --no-dashboard --port 0`` and
+two ``dask worker ADDR --nthreads 1 --no-nanny`` (the ``dask`` next to ``sys.executable``), then
+runs ``tidal library --preset breath_space --scheduler ADDR --out DIR --quiet`` as a subprocess
+(``PYTHONPATH`` is this checkout for all of them). One run gives both the time and the client's
+memory; the LocalCluster path (``--workers 2``) is not timed, as its start-up is the part of
+``breath_space_s`` the user would otherwise pay.
+
+breath_space_s, breath_space_s_target
+    Wall time of that ``tidal library ... --scheduler ADDR`` process, from its start until it has
+    exited (spec checked and expanded, every run submitted and finished, index.json and
+    breath_space.png written), on the already running 2-worker cluster: it does not include the
+    cluster's start-up. The end-to-end time with start-up is ``breath_space_s +
+    library_cluster_start_s``. Target: 300 s.
+library_cluster_start_s
+    From starting the scheduler until 2 workers are connected to it (``Client.wait_for_workers``
+    from this process, ``distributed`` imported beforehand).
+breath_space_runs, breath_space_failed
+    The runs in ``DIR/index.json`` (read from there, not from the spec) and those with status
+    ``failed``. A failed run makes ``tidal library`` exit 2 or 3; the figures are still printed.
+library_peak_client_mib
+    The peak memory (max RSS, MiB) of the ``tidal library`` client process alone, from
+    ``os.wait4``'s ``ru_maxrss``: with ``--scheduler`` the client starts no processes, so this is
+    its own; the scheduler's and workers' memory is not in it.
+library_single_run_s, library_warm_run_s
+    One run like the library's, alone (style, seconds and fps from the preset's ``[breath_space]``
+    entry: casual, 12 s, 30 fps): ``tidal simulate --style casual --seconds 12 --fps 30 --out TMP
+    --quiet`` as a whole process timed from outside, median of 3 (start-up and imports included);
+    and the warm in-process cost of the same run, ``pipeline.executors.run_task`` on
+    ``pipeline.stages.task("simulate", folder, RunConfig(...))`` as a library worker runs it (a
+    first run warms up, the second, into a fresh folder, is timed; in this process, on its core).
+library_efficiency, library_efficiency_vs_warm_run, library_efficiency_target
+    Throughput per worker of the library against one run done alone:
+    ``runs x t_single / (workers x breath_space_s)`` with 2 workers, t_single =
+    ``library_single_run_s`` resp. ``library_warm_run_s`` (the stricter baseline: it pays no
+    process start-up, which the library pays only once per worker). 1 is perfect scaling; the
+    target is 0.8.
 """
 import os
 
@@ -267,6 +311,9 @@ def main() -> None:
     lines += apply_lines(model, style)
     for name, value in lines:
         print(f"{name}: {value}")
+    sys.stdout.flush()   # the figures so far, before the library's minutes
+    for name, value in library_lines():
+        print(f"{name}: {value}", flush=True)
 
 
 def skin_lines(model, style) -> list[tuple[str, str]]:
@@ -446,6 +493,170 @@ def apply_lines(model, style) -> list[tuple[str, str]]:
         ("apply_frames", str(written["frames"])),
         ("apply_vertices", str(sum(m.vertex_count for m in character.meshes))),
         ("apply_torso_vertices", str(sum(written["torso_vertices"].values()))),
+    ]
+
+
+#: the library figures (``library_lines``): TIDAL_BENCH_LIBRARY=0 skips them
+LIBRARY_ENV = "TIDAL_BENCH_LIBRARY"
+LIBRARY_PRESET = "breath_space"
+LIBRARY_WORKERS = 2
+LIBRARY_TARGET_S = 300
+LIBRARY_EFFICIENCY_TARGET = 0.8
+SINGLE_RUN_REPEATS = 3
+CLUSTER_START_TIMEOUT_S = 120.0
+LIBRARY_TIMEOUT_S = 3600.0   #: the library's client is killed after this long (a hung cluster)
+
+
+def _all_cpus() -> None:
+    """``preexec_fn`` of every process the library figures start: undo this process's pinning."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+
+
+def _spec_run(spec_path: Path) -> tuple[str, float, float]:
+    """(style, seconds, fps) of a library spec's runs: its ``[breath_space]`` entry (else its first)."""
+    import tomllib
+
+    spec = tomllib.loads(spec_path.read_text())
+    entries = spec["entry"]
+    wanted = spec.get("breath_space", {}).get("entry")
+    entry = next((e for e in entries if e.get("name") == wanted), entries[0])
+    from pipeline.library import DEFAULT_FPS, DEFAULT_SECONDS
+
+    return (str(entry.get("base", entry.get("style"))), float(entry.get("seconds", DEFAULT_SECONDS)),
+            float(entry.get("fps", DEFAULT_FPS)))
+
+
+def _stop(proc) -> None:
+    """End a process this bench started (SIGTERM, then SIGKILL after 30 s)."""
+    import subprocess
+
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
+    """``tidal library --preset breath_space`` on a 2-worker Dask cluster this bench starts (see the
+    module docstring), and one such run alone; ``spec`` runs a spec file instead of the preset (a
+    quick check of the mechanics)."""
+    if os.environ.get(LIBRARY_ENV, "1") == "0":
+        return [("library_skipped", f"{LIBRARY_ENV}=0")]
+    import json
+    import statistics
+    import subprocess
+    import tempfile
+    import threading
+
+    import distributed
+
+    from pipeline.executors import run_task
+    from pipeline.plans import check_simulation, with_baseline
+    from pipeline.stages import RunConfig, task
+
+    root = Path(__file__).resolve().parent.parent
+    spec_path = Path(spec) if spec is not None else root / "configs" / "libraries" / f"{LIBRARY_PRESET}.toml"
+    source = ["--preset", LIBRARY_PRESET] if spec is None else [str(Path(spec).resolve())]
+    style_name, seconds, fps = _spec_run(spec_path)
+    bin_dir = Path(sys.executable).parent
+    tidal = [str(bin_dir / "tidal")] if (bin_dir / "tidal").is_file() else [sys.executable, "-m", "pipeline.cli"]
+    dask = str(bin_dir / "dask")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+
+    with tempfile.TemporaryDirectory(prefix="tidal-bench-library-") as tmp:
+        folder = Path(tmp)
+
+        def start(argv: list[str], log: str) -> subprocess.Popen:
+            with open(folder / log, "wb") as out:
+                return subprocess.Popen(argv, cwd=folder, env=env, stdin=subprocess.DEVNULL, stdout=out,
+                                        stderr=subprocess.STDOUT, preexec_fn=_all_cpus)
+
+        def log_tail(log: str) -> str:
+            return (folder / log).read_text(errors="replace")[-3000:]
+
+        # One run alone: the whole `tidal simulate` process, then the warm in-process task.
+        single = []
+        for n in range(SINGLE_RUN_REPEATS):
+            started = time.perf_counter()
+            proc = start([*tidal, "simulate", "--style", style_name, "--seconds", f"{seconds:g}", "--fps",
+                          f"{fps:g}", "--out", str(folder / f"single-{n}"), "--quiet"], "single.log")
+            if proc.wait() != 0:
+                raise RuntimeError(f"tidal simulate exited {proc.returncode}:\n{log_tail('single.log')}")
+            single.append(time.perf_counter() - started)
+        t_single = statistics.median(single)
+        cfg = with_baseline(RunConfig(style=load_style(style_name), anatomy=load_anatomy(), seconds=seconds,
+                                      fps=fps))
+        check_simulation(cfg.style, cfg.anatomy, seconds, fps)
+        run_task(task("simulate", folder / "warm-0", cfg))
+        started = time.perf_counter()
+        run_task(task("simulate", folder / "warm-1", cfg))
+        t_warm = time.perf_counter() - started
+
+        # The cluster: a scheduler and two single-threaded workers, all unpinned.
+        scheduler_file = folder / "scheduler.json"
+        procs = []
+        try:
+            started = time.perf_counter()
+            procs.append(start([dask, "scheduler", "--scheduler-file", str(scheduler_file), "--no-dashboard",
+                                "--port", "0"], "scheduler.log"))
+            while not scheduler_file.is_file():
+                if procs[0].poll() is not None or time.perf_counter() - started > CLUSTER_START_TIMEOUT_S:
+                    raise RuntimeError(f"dask scheduler did not start:\n{log_tail('scheduler.log')}")
+                time.sleep(0.01)
+            address = None
+            while address is None:   # the file may be seen before it is whole
+                try:
+                    address = json.loads(scheduler_file.read_text())["address"]
+                except (ValueError, KeyError):
+                    time.sleep(0.01)
+            for n in range(LIBRARY_WORKERS):
+                procs.append(start([dask, "worker", address, "--nthreads", "1", "--no-nanny"], f"worker-{n}.log"))
+            with distributed.Client(address, timeout=CLUSTER_START_TIMEOUT_S) as client:
+                client.wait_for_workers(LIBRARY_WORKERS, timeout=CLUSTER_START_TIMEOUT_S)
+                cluster_start_s = time.perf_counter() - started
+
+            # The library's client, timed from outside; its own max RSS from wait4.
+            out = folder / "library"
+            started = time.perf_counter()
+            proc = start([*tidal, "library", *source, "--scheduler", address, "--out", str(out), "--quiet"],
+                         "library.log")
+            watchdog = threading.Timer(LIBRARY_TIMEOUT_S, proc.kill)
+            watchdog.start()
+            try:
+                _, status, usage = os.wait4(proc.pid, 0)
+            finally:
+                watchdog.cancel()
+            library_s = time.perf_counter() - started
+            proc.returncode = os.waitstatus_to_exitcode(status)
+        finally:
+            for proc_ in reversed(procs):   # workers first, then the scheduler
+                _stop(proc_)
+        index = out / "index.json"
+        if not index.is_file():
+            raise RuntimeError(f"tidal library exited {proc.returncode} without {index}:\n{log_tail('library.log')}")
+        rows = json.loads(index.read_text())["runs"]
+        runs = len(rows)
+        failed = sum(1 for row in rows if row["status"] == "failed")
+        # ru_maxrss is KiB on Linux, bytes on macOS
+        peak_mib = usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+
+    per_worker = LIBRARY_WORKERS * library_s
+    return [
+        ("breath_space_s", fmt(library_s)),
+        ("breath_space_s_target", str(LIBRARY_TARGET_S)),
+        ("breath_space_runs", str(runs)),
+        ("breath_space_failed", str(failed)),
+        ("library_cluster_start_s", fmt(cluster_start_s)),
+        ("library_peak_client_mib", fmt(peak_mib)),
+        ("library_single_run_s", fmt(t_single)),
+        ("library_warm_run_s", fmt(t_warm)),
+        ("library_efficiency", fmt(runs * t_single / per_worker)),
+        ("library_efficiency_vs_warm_run", fmt(runs * t_warm / per_worker)),
+        ("library_efficiency_target", fmt(LIBRARY_EFFICIENCY_TARGET)),
     ]
 
 

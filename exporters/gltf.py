@@ -123,8 +123,8 @@ def _write(path: str | Path, data: bytes) -> Path:
     return path
 
 
-def _build_clip(clip: Any) -> _Builder:
-    c = check_clip(clip)
+def _morph_builder(c) -> _Builder:
+    """The mesh (rest shape, its morph targets from the checked clip's basis), its node and scene."""
     frames, shapes = c.weights.shape
     builder = _Builder()
     primitive = _static_primitive(builder, c.rest_points, c.rest_normals, c.faces, [c.uv])
@@ -140,21 +140,32 @@ def _build_clip(clip: Any) -> _Builder:
     gltf.nodes = [pygltflib.Node(name=MESH_NAME, mesh=0)]
     gltf.scenes = [pygltflib.Scene(name=MESH_NAME, nodes=[0])]
     gltf.scene = 0
+    return builder
 
-    # F + 1 keyframes: frame F repeats frame 0, so the last interval closes the loop.
-    times = (np.arange(frames + 1, dtype=np.float64) / c.fps).astype(np.float32)
-    keyed = np.concatenate([c.weights, c.weights[:1]], axis=0).astype(np.float32)
+
+def _weights_animation(builder: _Builder, name: str, weights: np.ndarray, fps: float) -> pygltflib.Animation:
+    """A looping animation of node 0's morph weights (F, K) at ``fps``: F + 1 keyframes, frame F
+    repeating frame 0, so the last interval closes the loop."""
+    frames = weights.shape[0]
+    times = (np.arange(frames + 1, dtype=np.float64) / fps).astype(np.float32)
+    keyed = np.concatenate([weights, weights[:1]], axis=0).astype(np.float32)
     time_accessor = builder.accessor(times, pygltflib.SCALAR, bounds=True)
     weight_accessor = builder.accessor(keyed.reshape(-1), pygltflib.SCALAR)
-    gltf.animations = [pygltflib.Animation(
-        name=ANIMATION_NAME,
+    return pygltflib.Animation(
+        name=name,
         samplers=[pygltflib.AnimationSampler(input=time_accessor, output=weight_accessor,
                                              interpolation=pygltflib.ANIM_LINEAR)],
         channels=[pygltflib.AnimationChannel(sampler=0, target=pygltflib.AnimationChannelTarget(
-            node=0, path=pygltflib.WEIGHTS))])]
-    gltf.asset.extras = {"style": c.style_name, "fps": c.fps, "period_s": c.period_s,
-                         "frame_count": int(frames), "loop": True,
-                         "basis_max_error_m": c.basis_max_error_m, "units": "m", "up_axis": "Y"}
+            node=0, path=pygltflib.WEIGHTS))])
+
+
+def _build_clip(clip: Any) -> _Builder:
+    c = check_clip(clip)
+    builder = _morph_builder(c)
+    builder.gltf.animations = [_weights_animation(builder, ANIMATION_NAME, c.weights, c.fps)]
+    builder.gltf.asset.extras = {"style": c.style_name, "fps": c.fps, "period_s": c.period_s,
+                                 "frame_count": int(c.frame_count), "loop": True,
+                                 "basis_max_error_m": c.basis_max_error_m, "units": "m", "up_axis": "Y"}
     return builder
 
 
@@ -187,6 +198,48 @@ def write_gltf(clip: Any, path: str | Path) -> Path:
         nothing is written then.
     """
     return _write(path, _build_clip(clip).glb_bytes())
+
+
+def write_library_gltf(library_clip: Any, clips: list[dict], path: str | Path) -> Path:
+    """Write a library's shared morph targets and one looping animation per clip as a .glb.
+
+    The mesh and morph targets are :func:`write_gltf`'s (from the library clip's shared basis);
+    animation i is named ``clips[i]["name"]`` and plays that clip's weights, rows
+    ``first_frame .. first_frame + frame_count - 1`` of ``library_clip.weights``, at its own ``fps``
+    (F_i + 1 keyframes, the last repeating the first). ``asset.extras.clips`` lists each clip's name,
+    style, fps, period_s, frame_count and its animation's index.
+
+    Parameters
+    ----------
+    library_clip : skinning.clip.BreathClip
+    clips : list of dict
+        As ``library_clip.meta["clips"]``.
+    path : str or Path
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        An inconsistent clip or a clip range outside its frames; nothing is written then.
+    """
+    c = check_clip(library_clip)
+    builder = _morph_builder(c)
+    animations, listed = [], []
+    for index, clip in enumerate(clips):
+        first, count = int(clip["first_frame"]), int(clip["frame_count"])
+        if first < 0 or count < 1 or first + count > c.frame_count:
+            raise InputError(f"library clip {clip['name']}", f"lie within the {c.frame_count} frames", (first, count))
+        animations.append(_weights_animation(builder, str(clip["name"]), c.weights[first:first + count],
+                                             float(clip["fps"])))
+        listed.append({"name": str(clip["name"]), "style": str(clip["style"]), "fps": float(clip["fps"]),
+                       "period_s": float(clip["period_s"]), "frame_count": count, "animation": index})
+    builder.gltf.animations = animations
+    builder.gltf.asset.extras = {"content": "breath library", "clips": listed, "loop": True,
+                                 "basis_max_error_m": c.basis_max_error_m, "units": "m", "up_axis": "Y"}
+    return _write(path, builder.glb_bytes())
 
 
 def write_static_mesh_glb(path: str | Path, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,

@@ -190,6 +190,62 @@ def blend_shape_names(shape_count: int) -> list[str]:
     return [f"breath_{k:0{width}d}" for k in range(shape_count)]
 
 
+def _author_blend_shapes(stage: Usd.Stage, checked: CheckedClip, scale: float,
+                         custom_data: Mapping) -> Usd.Attribute:
+    """Author /Breath (SkelRoot), its Skeleton, SkelAnimation and Skin mesh with the clip's blend
+    shapes (see :func:`write_usd`); return the animation's ``blendShapeWeights`` attribute, with no
+    value yet (the caller samples it). The root's extent bounds every frame of the clip."""
+    root_path = Sdf.Path.absoluteRootPath.AppendChild(ROOT_NAME)
+    skel_root = UsdSkel.Root.Define(stage, root_path)
+    rest = checked.rest_points * scale
+    frames = rest[None] + checked.offsets * scale
+    # The root's extent bounds every frame, so culling never clips the inhale.
+    skel_root.CreateExtentAttr(_extent(frames))
+    _set_root(stage, skel_root.GetPrim(), custom_data)
+
+    identity = Gf.Matrix4d(1.0)
+    skeleton = UsdSkel.Skeleton.Define(stage, root_path.AppendChild(SKELETON_NAME))
+    # UsdSkel needs a skeleton to drive blend shapes; one joint with identity transforms moves
+    # nothing, so the skin is rest + weights @ basis.
+    skeleton.CreateJointsAttr(Vt.TokenArray([JOINT_NAME]))
+    skeleton.CreateBindTransformsAttr(Vt.Matrix4dArray([identity]))
+    skeleton.CreateRestTransformsAttr(Vt.Matrix4dArray([identity]))
+
+    shape_names = blend_shape_names(checked.shape_count)
+    animation = UsdSkel.Animation.Define(stage, skeleton.GetPath().AppendChild(ANIMATION_NAME))
+    animation.CreateJointsAttr(Vt.TokenArray([JOINT_NAME]))
+    animation.CreateTranslationsAttr(Vt.Vec3fArray([Gf.Vec3f(0.0)]))
+    animation.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1.0)]))
+    animation.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1.0)]))
+    animation.CreateBlendShapesAttr(Vt.TokenArray(shape_names))
+    weights_attr = animation.CreateBlendShapeWeightsAttr()
+    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+
+    mesh_path = root_path.AppendChild(MESH_NAME)
+    mesh = _define_mesh(stage, mesh_path, rest, unit_vectors(checked.rest_normals), checked.faces,
+                        {"st": checked.uv})
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+    vertex_count = rest.shape[0]
+    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(np.zeros(vertex_count, dtype=np.int32)))
+    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray.FromNumpy(np.ones(vertex_count, dtype=np.float32)))
+    binding.CreateGeomBindTransformAttr(identity)
+    binding.CreateBlendShapesAttr(Vt.TokenArray(shape_names))
+
+    shape_normals = shape_normal_offsets(checked.weights, checked.normal_offsets)
+    # Houdini needs explicit indices; writing all of them also keeps importers on one code path.
+    all_points = Vt.IntArray.FromNumpy(np.arange(vertex_count, dtype=np.int32))
+    targets = []
+    for k, name in enumerate(shape_names):
+        shape = UsdSkel.BlendShape.Define(stage, mesh_path.AppendChild(name))
+        shape.CreateOffsetsAttr(_vec3f(checked.basis[k] * scale))
+        shape.CreateNormalOffsetsAttr(_vec3f(shape_normals[k]))
+        shape.CreatePointIndicesAttr(all_points)
+        targets.append(shape.GetPath())
+    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    return weights_attr
+
+
 # --------------------------------------------------------------------------------------------
 # Writers
 
@@ -234,57 +290,85 @@ def write_usd(clip, path, *, units: str = "m", binary: bool = False) -> Path:
         raise InputError("path", f"end in {'.usdc' if binary else '.usda'} when binary={binary}", str(target))
 
     stage = _new_stage(scale, checked.frame_count, checked.fps)
-    root_path = Sdf.Path.absoluteRootPath.AppendChild(ROOT_NAME)
-    skel_root = UsdSkel.Root.Define(stage, root_path)
-    rest = checked.rest_points * scale
-    frames = rest[None] + checked.offsets * scale
-    # The root's extent bounds every frame, so culling never clips the inhale.
-    skel_root.CreateExtentAttr(_extent(frames))
-    _set_root(stage, skel_root.GetPrim(), _clip_custom_data(checked, units, "blend_shapes"))
-
-    identity = Gf.Matrix4d(1.0)
-    skeleton = UsdSkel.Skeleton.Define(stage, root_path.AppendChild(SKELETON_NAME))
-    # UsdSkel needs a skeleton to drive blend shapes; one joint with identity transforms moves
-    # nothing, so the skin is rest + weights @ basis.
-    skeleton.CreateJointsAttr(Vt.TokenArray([JOINT_NAME]))
-    skeleton.CreateBindTransformsAttr(Vt.Matrix4dArray([identity]))
-    skeleton.CreateRestTransformsAttr(Vt.Matrix4dArray([identity]))
-
-    shape_names = blend_shape_names(checked.shape_count)
-    animation = UsdSkel.Animation.Define(stage, skeleton.GetPath().AppendChild(ANIMATION_NAME))
-    animation.CreateJointsAttr(Vt.TokenArray([JOINT_NAME]))
-    animation.CreateTranslationsAttr(Vt.Vec3fArray([Gf.Vec3f(0.0)]))
-    animation.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1.0)]))
-    animation.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1.0)]))
-    animation.CreateBlendShapesAttr(Vt.TokenArray(shape_names))
-    weights_attr = animation.CreateBlendShapeWeightsAttr()
+    weights_attr = _author_blend_shapes(stage, checked, scale, _clip_custom_data(checked, units, "blend_shapes"))
     weights32 = checked.weights.astype(np.float32)
     for frame in range(checked.frame_count):
         weights_attr.Set(Vt.FloatArray.FromNumpy(weights32[frame]), Usd.TimeCode(frame))
-    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+    return _export(stage, target)
 
-    mesh_path = root_path.AppendChild(MESH_NAME)
-    mesh = _define_mesh(stage, mesh_path, rest, unit_vectors(checked.rest_normals), checked.faces,
-                        {"st": checked.uv})
-    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-    binding.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
-    vertex_count = rest.shape[0]
-    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray.FromNumpy(np.zeros(vertex_count, dtype=np.int32)))
-    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray.FromNumpy(np.ones(vertex_count, dtype=np.float32)))
-    binding.CreateGeomBindTransformAttr(identity)
-    binding.CreateBlendShapesAttr(Vt.TokenArray(shape_names))
 
-    shape_normals = shape_normal_offsets(checked.weights, checked.normal_offsets)
-    # Houdini needs explicit indices; writing all of them also keeps importers on one code path.
-    all_points = Vt.IntArray.FromNumpy(np.arange(vertex_count, dtype=np.int32))
-    targets = []
-    for k, name in enumerate(shape_names):
-        shape = UsdSkel.BlendShape.Define(stage, mesh_path.AppendChild(name))
-        shape.CreateOffsetsAttr(_vec3f(checked.basis[k] * scale))
-        shape.CreateNormalOffsetsAttr(_vec3f(shape_normals[k]))
-        shape.CreatePointIndicesAttr(all_points)
-        targets.append(shape.GetPath())
-    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+VARIANT_SET = "breathStyle"   #: the library's variant set: one variant per clip
+
+
+def write_library_usd(library_clip, clips: list[dict], path, *, units: str = "m") -> Path:
+    """Write a library's shared blend shapes with a ``breathStyle`` variant set; return the file.
+
+    The stage is :func:`write_usd`'s (one rest mesh, the shared blend shapes), but the animation's
+    ``blendShapeWeights`` are authored inside the variants of ``breathStyle`` on /Breath, one per
+    clip: selecting a variant plays that clip. Time codes are seconds x the library's nominal
+    rate (``library_clip.fps``, the stage's timeCodesPerSecond), so every clip plays at its own rate
+    (clip i's frame f at time code f x fps / fps_i); each clip's frame F_i (= frame 0) is sampled
+    too, so the loop closes at time code F_i x fps / fps_i. The stage's end time code is the
+    longest clip's. The first clip is selected. Each variant also authors ``customData.breathStyle``
+    on /Breath: the clip's name, style, fps, period_s, frame_count and end_time_code.
+
+    Parameters
+    ----------
+    library_clip : skinning.clip.BreathClip
+        Every clip's frames one after another, with the shared basis (``skinning.library.shared_basis``).
+    clips : list of dict
+        Per clip, in order: ``name`` (a variant name: letters, digits, ``_``), ``style``,
+        ``first_frame``, ``frame_count``, ``fps``, ``period_s`` (``library_clip.meta["clips"]``).
+    path : str or Path
+        A ``.usda``/``.usdc``/``.usd`` file.
+    units : str
+        "m" or "cm".
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        Inconsistent clip arrays, unknown units, an unusable path or a bad clip range.
+    """
+    scale = _units_scale(units)
+    checked = check_clip(library_clip)
+    target = _output_file(path, "library.usda")
+    rate = float(checked.fps)
+    ends = []
+    for clip in clips:
+        first, count = int(clip["first_frame"]), int(clip["frame_count"])
+        if first < 0 or count < 1 or first + count > checked.frame_count:
+            raise InputError(f"library clip {clip['name']}", f"lie within the {checked.frame_count} frames",
+                             (first, count))
+        ends.append(count * rate / float(clip["fps"]))
+    stage = _new_stage(scale)
+    stage.SetTimeCodesPerSecond(rate)
+    stage.SetFramesPerSecond(rate)
+    stage.SetStartTimeCode(0.0)
+    stage.SetEndTimeCode(max(ends))
+    custom = {**_clip_custom_data(checked, units, "blend_shapes_library"), "variant_set": VARIANT_SET,
+              "clips": [str(c["name"]) for c in clips]}
+    for key in ("style", "period_s", "rate_bpm", "fps", "frame_count", "loop_seam_mm"):
+        custom.pop(key, None)
+    weights_attr = _author_blend_shapes(stage, checked, scale, custom)
+    root = stage.GetDefaultPrim()
+    variants = root.GetVariantSets().AddVariantSet(VARIANT_SET)
+    weights32 = checked.weights.astype(np.float32)
+    for clip, end in zip(clips, ends):
+        first, count = int(clip["first_frame"]), int(clip["frame_count"])
+        variants.AddVariant(clip["name"])
+        variants.SetVariantSelection(clip["name"])
+        with variants.GetVariantEditContext():
+            step = rate / float(clip["fps"])
+            for f in range(count + 1):   # f = count repeats frame 0: the loop closes
+                weights_attr.Set(Vt.FloatArray.FromNumpy(weights32[first + f % count]), Usd.TimeCode(f * step))
+            root.SetCustomDataByKey(VARIANT_SET, {
+                "name": str(clip["name"]), "style": str(clip["style"]), "fps": float(clip["fps"]),
+                "period_s": float(clip["period_s"]), "frame_count": count, "end_time_code": float(end)})
+    variants.SetVariantSelection(clips[0]["name"])
     return _export(stage, target)
 
 

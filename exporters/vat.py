@@ -267,6 +267,9 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
 
     Bounds [m] are of the offsets texture's stored (half-float) RGB over all used texels;
     ``position_bounds_m`` are of rest + offset over the loop, in object space (culling bounds).
+    A library's texture (a clip whose ``meta["clips"]`` lists its clips' frame ranges) adds
+    ``"clips"`` (name, style, first_frame, frame_count, first_row, row_count, fps, period_s each)
+    and is not one loop (``"loop": false``).
 
     Parameters
     ----------
@@ -294,7 +297,7 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
         "format": VAT_FORMAT,
         "space": space,
         "rest": REST_POSE,
-        "loop": True,
+        "loop": not _clip_ranges(clip, layout),   # a library's texture is several loops
         "fps": float(clip.fps),
         "period_s": float(clip.period_s),
         "units": "m",
@@ -312,7 +315,24 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
         },
         "position_bounds_m": {"min": np.round(positions.min(axis=(0, 1)), 9).tolist(),
                               "max": np.round(positions.max(axis=(0, 1)), 9).tolist()},
+        **_clip_ranges(clip, layout),
     }
+
+
+def _clip_ranges(clip, layout: VatLayout) -> dict:
+    """A library's texture holds several clips one after another (``clip.meta["clips"]``, from
+    ``skinning.library.shared_basis``): each one's frame range, image rows and own rate, as
+    ``{"clips": [...]}``; {} for a single clip."""
+    clips = clip.meta.get("clips") if isinstance(clip.meta, Mapping) else None
+    if not clips:
+        return {}
+    rows = layout.rows_per_frame
+    return {"clips": [{"name": str(c["name"]), "style": str(c["style"]), "first_frame": int(c["first_frame"]),
+                       "frame_count": int(c["frame_count"]), "first_row": int(c["first_frame"]) * rows,
+                       "row_count": int(c["frame_count"]) * rows, "fps": float(c["fps"]),
+                       "period_s": float(c["period_s"]), "loop": True} for c in clips],
+            "clip_playback": "frame = first_frame + (floor(t * fps) mod frame_count) for clip time t [s]; "
+                             "the whole texture is not one loop"}
 
 
 def _space_text(space: str) -> str:
@@ -338,7 +358,7 @@ def _exr_attributes(meta: dict, content: str) -> dict[str, str]:
         "tidal.channels": meta["textures"][f"{content}.exr"],
         "tidal.space": meta["space"],
         "tidal.rest": meta["rest"],
-        "tidal.loop": "true",
+        "tidal.loop": "true" if meta["loop"] else "false",
         "tidal.units": "m",
         "tidal.fps": repr(meta["fps"]),
         "tidal.frameCount": str(meta["Frame Count"]),

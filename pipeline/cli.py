@@ -418,24 +418,25 @@ def _cmd_library(args: argparse.Namespace) -> int:
     try:
         if not args.quiet:
             print(f"dask dashboard: {client.dashboard_link} ({len(lib.runs)} runs into {out.as_posix()}/)")
-        outcomes = library.run_library(lib, client, force=args.force, progress=not args.quiet)
+        outcome = library.run_library(lib, client, force=args.force, progress=not args.quiet)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    index = library.write_index(outcomes, out)
+    data = library.write_index(outcome, out)
     if lib.breath_space is not None:
-        rows = __import__("json").loads(index.read_text())["runs"]
-        library.breath_space_plot(library.breath_space_cells(rows, lib.breath_space),
-                                  out / library.BREATH_SPACE_PLOT_FILE)
-    failed = [o for o in outcomes if o.error is not None]
+        library.write_breath_space(library.breath_space_cells(outcome.runs, data["runs"], lib.breath_space), out)
+    sheet = library.write_sheet(data, out, breath_space=lib.breath_space is not None)
     if not args.quiet:
-        ran = sum(o.ran for o in outcomes)
-        print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs ok ({ran} tasks ran); "
-              f"wrote {index.as_posix()}")
-    if failed:
-        return _fail(EXIT_DIVERGED if all(o.diverged for o in failed) else EXIT_BAD_INPUT,
-                     library.failure_line(outcomes))
+        ran = sum(o.ran for o in outcome.runs) + int(outcome.shared_ran)
+        shared = data.get("library")
+        print(f"{data['ok']} of {len(outcome.runs)} runs ok ({ran} tasks ran)"
+              + (f"; {len(shared['clips'])} clips on {shared.get('shapes')} shared blend shapes"
+                 if shared and shared["status"] == "ok" else "")
+              + f"; wrote {(out / library.INDEX_FILE).as_posix()} and {sheet.as_posix()}")
+    if outcome.failed or outcome.shared_error is not None:
+        diverged = outcome.shared_error is None and all(o.diverged for o in outcome.failed)
+        return _fail(EXIT_DIVERGED if diverged else EXIT_BAD_INPUT, library.failure_line(outcome))
     return EXIT_OK
 
 

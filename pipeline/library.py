@@ -41,12 +41,25 @@ from typing import Any, Mapping, Sequence
 from core.errors import InputError
 
 from . import config as cfg_io
-from .stages import CLIP_FILE, METRICS_FILE, SKIN_METRICS_FILE, RunConfig, task
+from .stages import (
+    CLIP_FILE,
+    LIBRARY_BASIS_FILE,
+    LIBRARY_CARD_FORMAT,
+    LIBRARY_GLTF_FILE,
+    LIBRARY_SUMMARY_FILE,
+    LIBRARY_USD_FILE,
+    METRICS_FILE,
+    SKIN_METRICS_FILE,
+    RunConfig,
+    task,
+)
 
 LIBRARIES_PACKAGE = "configs.libraries"
 INDEX_FILE = "index.json"
 INDEX_FORMAT = "tidal.library/1"
 BREATH_SPACE_PLOT_FILE = "breath_space.png"
+BREATH_SPACE_DATA_FILE = "breath_space.json"
+SHEET_FILE = "library.html"
 RUNS_FOLDER = "runs"
 DEFAULT_SECONDS = 30.0
 DEFAULT_FPS = 60.0
@@ -67,6 +80,7 @@ METRIC_KEYS = ("tidal_volume_l", "breath_rate_bpm", "peak_inspiratory_flow_l_s",
 ADULT_RANGE_L = (0.4, 1.0)
 NORMAL_AVERAGE_L = 0.5
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+_NOT_IDENTIFIER = re.compile(r"[^A-Za-z0-9_]+")
 
 
 @dataclass(frozen=True)
@@ -94,6 +108,8 @@ class LibraryRun:
     folder: Path
     plan: list = field(default_factory=list)
 
+    clip: str | None = None
+
     @property
     def label(self) -> str:
         """``<entry>/<run>``, how messages name the run."""
@@ -102,10 +118,41 @@ class LibraryRun:
 
 @dataclass(frozen=True)
 class Library:
-    """An expanded spec: every run, and the entry whose breath space is drawn (or None)."""
+    """An expanded spec: every run, the entry whose breath space is drawn (or None) and the
+    shared-basis task over the clip runs (None when no entry makes clips).
+
+    ``library_task`` (stage ``library``) names its inputs by clip (``LibraryRun.clip``); the runs
+    that fail are left out of it when it runs (:func:`library_task_for`).
+    """
 
     runs: list
     breath_space: str | None = None
+    root: Path | None = None
+    skin: Any = None
+
+    @property
+    def clip_runs(self) -> list:
+        """The runs that make a clip, in library order."""
+        return [r for r in self.runs if r.clip is not None]
+
+
+def clip_name(entry: str, run: str) -> str:
+    """A run's clip name in the shared library files (a USD variant name, a glTF animation name):
+    the entry's name for a named style, ``<entry>_<run>`` for a grid run, letters, digits and ``_``."""
+    text = entry if entry == run else f"{entry}_{run}"
+    name = _NOT_IDENTIFIER.sub("_", text).strip("_") or "clip"
+    return "_" + name if name[0].isdigit() else name
+
+
+def library_task_for(library: Library, clip_runs: Sequence[LibraryRun]):
+    """The ``library`` stage task over ``clip_runs`` (each run's clip.npz, named by its clip), into
+    the library's folder; None when there are none."""
+    if not clip_runs:
+        return None
+    from exporters import ExportOptions
+
+    config = RunConfig(styles=tuple(r.clip for r in clip_runs), skin=library.skin, export=ExportOptions())
+    return task("library", library.root, config, {r.clip: r.folder / CLIP_FILE for r in clip_runs})
 
 
 # --------------------------------------------------------------------------------------------
@@ -272,6 +319,7 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
     skin = None
     runs: list[LibraryRun] = []
     names: set[str] = set()
+    clip_names: set[str] = set()
     for index, entry in enumerate(entries):
         where = f"entry[{index}]"
         for key in entry:
@@ -348,8 +396,14 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
                     raise err.renamed(f"{where}.{err.field}") from None
                 raise _renamed(err, where, axes) from None
             folder = out / RUNS_FOLDER / folder_name / run_name
+            clip = None
+            if len(stages) > 1:
+                clip = clip_name(folder_name, run_name)
+                while clip in clip_names:
+                    clip = f"{clip}_{len(clip_names)}"
+                clip_names.add(clip)
             runs.append(LibraryRun(folder_name, run_name, parameters, config, folder,
-                                   [task(name, folder, config) for name in stages]))
+                                   [task(name, folder, config) for name in stages], clip))
     breath_space = spec.get("breath_space")
     target = None
     if breath_space is not None:
@@ -359,7 +413,28 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
         if not isinstance(target, str) or _safe(target) not in names:
             raise InputError("breath_space.entry", "name an entry of this library", target)
         target = _safe(target)
-    return Library(runs, target)
+    library = Library(runs, target, out, skin)
+    _check_library_texture(library)
+    return library
+
+
+def _check_library_texture(library: Library) -> None:
+    """The library's one vertex texture holds every clip's frames: refuse, before anything runs, a
+    library whose clips would make it taller than the texture limit."""
+    from exporters import VAT_MAX_TEXTURE, ExportOptions
+    from skinning.offsets import loop_frame_count
+
+    if not library.clip_runs:
+        return
+    skin = library.skin
+    vertices = skin.v_resolution * (skin.u_resolution + 1)
+    width = min(ExportOptions().vat_max_width, vertices)
+    rows = -(-vertices // width)
+    frames = sum(loop_frame_count(r.config.style.period_s, skin.fps) for r in library.clip_runs)
+    if frames * rows > VAT_MAX_TEXTURE:
+        raise InputError("entry", f"make clips of at most {VAT_MAX_TEXTURE // rows} frames in all, the height of "
+                                  f"the library's one vertex texture ({len(library.clip_runs)} clips at "
+                                  f"{skin.fps:g} fps make {frames}); fewer or shorter clip entries", frames)
 
 
 # --------------------------------------------------------------------------------------------
@@ -376,12 +451,46 @@ class RunOutcome:
     ran: int = 0
 
 
+@dataclass
+class LibraryOutcome:
+    """What became of a library: every run's outcome, and the shared-basis task's.
+
+    ``shared_error`` is None when the shared files were written (or there are no clips:
+    ``shared_clips`` is then empty); ``shared_ran`` is False when they were up to date.
+    """
+
+    runs: list
+    shared_clips: list = field(default_factory=list)
+    shared_error: str | None = None
+    shared_ran: bool = False
+
+    @property
+    def failed(self) -> list:
+        return [o for o in self.runs if o.error is not None]
+
+
 def _error_text(exc: BaseException) -> str:
     return " ".join(str(exc).splitlines()) or type(exc).__name__
 
 
-def run_library(library: Library, client, *, force: bool = False, progress: bool = False) -> list[RunOutcome]:
+def _wait(futures: list, progress) -> None:
+    import distributed
+
+    for _ in distributed.as_completed(futures):
+        if progress is not None:
+            progress.update(1)
+
+
+def _first_error(futures: list) -> BaseException | None:
+    for future in futures:   # the first task that failed (the ones after it fail with its error)
+        if future.status != "finished":
+            return future.exception()
+    return None
+
+
+def run_library(library: Library, client, *, force: bool = False, progress: bool = False) -> LibraryOutcome:
     """Submit every run's plan to ``client`` and wait; a failing run is recorded and the others go on.
+    Then the shared basis and its files over the clips that were made (stage ``library``).
 
     Parameters
     ----------
@@ -395,11 +504,9 @@ def run_library(library: Library, client, *, force: bool = False, progress: bool
 
     Returns
     -------
-    list of RunOutcome
-        In the library's order.
+    LibraryOutcome
+        Run outcomes in the library's order.
     """
-    import distributed
-
     from sim.simulate import SimulationDiverged
 
     from .executors import DaskExecutor
@@ -407,26 +514,40 @@ def run_library(library: Library, client, *, force: bool = False, progress: bool
     executor = DaskExecutor(client, force=force)
     per_run = [executor.submit(run.plan) for run in library.runs]
     everything = [f for futures in per_run for f in futures]
-    finished = distributed.as_completed(everything)
+    bar = None
     if progress and sys.stderr.isatty():
         from tqdm import tqdm
 
-        finished = tqdm(finished, total=len(everything), desc="library", unit="task", file=sys.stderr)
-    for _ in finished:
-        pass
-    outcomes = []
-    for run, futures in zip(library.runs, per_run):
-        outcome = RunOutcome(run)
-        done = [f for f in futures if f.status == "finished"]
-        for future in futures:   # the first task that failed (the ones after it fail with its error)
-            if future.status != "finished":
-                exc = future.exception()
+        bar = tqdm(total=len(everything) + (1 if library.clip_runs else 0), desc="library", unit="task",
+                   file=sys.stderr)
+    try:
+        _wait(everything, bar)
+        outcomes = []
+        for run, futures in zip(library.runs, per_run):
+            outcome = RunOutcome(run)
+            exc = _first_error(futures)
+            if exc is not None:
                 outcome.error = _error_text(exc)
                 outcome.diverged = isinstance(exc, SimulationDiverged) or type(exc).__name__ == "SimulationDiverged"
-                break
-        outcome.ran = sum(1 for result in client.gather(done) if result.ran)
-        outcomes.append(outcome)
-    return outcomes
+            done = [f for f in futures if f.status == "finished"]
+            outcome.ran = sum(1 for result in client.gather(done) if result.ran)
+            outcomes.append(outcome)
+        result = LibraryOutcome(outcomes)
+        made = [o.run for o in outcomes if o.error is None and o.run.clip is not None]
+        shared = library_task_for(library, made)
+        if shared is not None:
+            result.shared_clips = [r.clip for r in made]
+            futures = executor.submit([shared])
+            _wait(futures, bar)
+            exc = _first_error(futures)
+            if exc is not None:
+                result.shared_error = _error_text(exc)
+            else:
+                result.shared_ran = bool(futures[0].result().ran)
+    finally:
+        if bar is not None:
+            bar.close()
+    return result
 
 
 # --------------------------------------------------------------------------------------------
@@ -461,30 +582,83 @@ def index_entry(outcome: RunOutcome, root: str | Path) -> dict:
     return row
 
 
-def write_index(outcomes: Sequence[RunOutcome], root: str | Path) -> Path:
-    """Write ``root/index.json`` (every run, in the library's order) atomically; return its path."""
+def _library_section(outcome: LibraryOutcome, root: Path) -> dict | None:
+    """index.json's ``library``: the shared basis's clips, shapes and files (None without clips)."""
+    if not outcome.shared_clips:
+        return None
+    section: dict = {"clips": list(outcome.shared_clips), "status": "ok" if outcome.shared_error is None else "failed"}
+    if outcome.shared_error is not None:
+        section["error"] = outcome.shared_error
+        return section
+    summary = _read_json(root / LIBRARY_SUMMARY_FILE) or {}
+    section.update({k: summary.get(k) for k in ("shapes", "components", "frames", "max_error_bound_mm", "rest_clip")})
+    section["clip_ranges"] = summary.get("clips", [])
+    from exporters import VAT_FILES
+
+    section["files"] = [LIBRARY_USD_FILE, LIBRARY_GLTF_FILE, *VAT_FILES, LIBRARY_BASIS_FILE, LIBRARY_SUMMARY_FILE]
+    return section
+
+
+def write_index(outcome: LibraryOutcome, root: str | Path) -> dict:
+    """Write ``root/index.json`` (every run in the library's order, and the shared library's clips)
+    atomically; return its content."""
     root = Path(root)
-    rows = [index_entry(o, root) for o in outcomes]
+    rows = [index_entry(o, root) for o in outcome.runs]
     data = {"format": INDEX_FORMAT, "runs": rows, "ok": sum(r["status"] == "ok" for r in rows),
             "failed": sum(r["status"] == "failed" for r in rows)}
-    root.mkdir(parents=True, exist_ok=True)
-    path, tmp = root / INDEX_FILE, root / (INDEX_FILE + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    library = _library_section(outcome, root)
+    if library is not None:
+        data["library"] = library
+    _write_text(root / INDEX_FILE, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    return data
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write via a temporary sibling and a rename: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
-    return path
 
 
-def breath_space_cells(rows: Sequence[Mapping[str, Any]], entry: str) -> list[tuple[float, float, float | None]]:
-    """(period [s], contraction 1 - diaphragm r, tidal volume [L] or None) of an entry's index rows."""
+def contraction_level(style) -> float:
+    """A style's contraction on the breath-space map: the mean of the diaphragm's peak contraction
+    (1 - r) and the outer intercostals' (1 - their smallest r, r_mean - r_amplitude)."""
+    return 0.5 * ((1.0 - style.diaphragm_r) + (1.0 - (style.intercostal_r_mean - style.intercostal_r_amplitude)))
+
+
+def breath_space_cells(outcomes: Sequence[RunOutcome], rows: Sequence[Mapping[str, Any]], entry: str
+                       ) -> list[tuple[float, float, float | None]]:
+    """(period [s], :func:`contraction_level`, tidal volume [L] or None) of an entry's runs.
+
+    ``rows`` are their index.json rows, in the same order as ``outcomes``.
+    """
     cells = []
-    for row in rows:
-        if row["entry"] != entry:
+    for outcome, row in zip(outcomes, rows):
+        if outcome.run.entry != entry:
             continue
-        p = row["parameters"]
-        period = float(p[PERIOD_KEY]) if PERIOD_KEY in p else 60.0 / float(p["rate_bpm"])
+        style = outcome.run.config.style
         volume = (row.get("metrics") or {}).get("tidal_volume_l") if row["status"] == "ok" else None
-        cells.append((period, 1.0 - float(p["diaphragm.r"]), volume))
+        cells.append((float(style.period_s), contraction_level(style), volume))
     return cells
+
+
+def write_breath_space(cells: Sequence[tuple[float, float, float | None]], root: str | Path) -> tuple[Path, Path]:
+    """``breath_space.json`` (the grid of tidal volumes) and ``breath_space.png`` (:func:`breath_space_plot`)."""
+    root = Path(root)
+    periods = sorted({round(c[0], 9) for c in cells})
+    levels = sorted({round(c[1], 9) for c in cells})
+    grid: list[list[float | None]] = [[None] * len(periods) for _ in levels]
+    for period, level, volume in cells:
+        grid[levels.index(round(level, 9))][periods.index(round(period, 9))] = volume
+    data = {"format": "tidal.breath_space/1", "period_s": periods, "contraction": levels,
+            "tidal_volume_l": grid, "adult_range_l": list(ADULT_RANGE_L), "normal_average_l": NORMAL_AVERAGE_L,
+            "contraction_definition": "mean of the diaphragm's peak contraction 1 - r and the outer intercostals' "
+                                      "1 - (r_mean - r_amplitude)",
+            "tidal_volume_l_rows": "one row per contraction level, one column per period; null: a failed run"}
+    json_path = root / BREATH_SPACE_DATA_FILE
+    _write_text(json_path, json.dumps(data, indent=2) + "\n")
+    return json_path, breath_space_plot(cells, root / BREATH_SPACE_PLOT_FILE)
 
 
 def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: str | Path) -> Path:
@@ -531,7 +705,7 @@ def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: 
         for text in legend.get_texts():
             text.set_color("white")
     ax.set_xlabel("breath period [s]")
-    ax.set_ylabel("contraction (1 − diaphragm r; intercostals scaled with it)")
+    ax.set_ylabel("contraction (mean peak contraction of diaphragm and intercostals)")
     ax.set_title("Breath space (Zordan et al. 2006, Fig. 7): tidal volume over period × contraction\n"
                  "blank: failed runs", fontsize=10)
     fig.tight_layout()
@@ -541,9 +715,85 @@ def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: 
     return path
 
 
-def failure_line(outcomes: Sequence[RunOutcome], shown: int = 5) -> str:
-    """One line naming the failed runs (at most ``shown``, then ``and N more``) and the first error."""
-    failed = [o for o in outcomes if o.error is not None]
+def failure_line(outcome: LibraryOutcome, shown: int = 5) -> str:
+    """One line naming the failed runs (at most ``shown``, then ``and N more``) and the first error,
+    or the shared library's error."""
+    failed = outcome.failed
+    if not failed:
+        return f"the library's shared files were not written: {outcome.shared_error}"
     names = ", ".join(o.run.label for o in failed[:shown])
     more = f" and {len(failed) - shown} more" if len(failed) > shown else ""
-    return f"{len(failed)} of {len(outcomes)} library runs failed: {names}{more} (first: {failed[0].error})"
+    line = f"{len(failed)} of {len(outcome.runs)} library runs failed: {names}{more} (first: {failed[0].error})"
+    if outcome.shared_error is not None:
+        line += f"; the shared files were not written: {outcome.shared_error}"
+    return line
+
+
+_CELL_KEYS = (("tidal_volume_l", "tidal volume [L]", ".3f"), ("breath_rate_bpm", "rate [b/min]", ".1f"),
+              ("peak_inspiratory_flow_l_s", "peak flow [L/s]", ".2f"), ("diaphragm_excursion_cm", "excursion [cm]",
+                                                                         ".2f"),
+              ("upper_chest_motion_mm", "upper chest [mm]", ".2f"))
+
+
+def _cell(value: Any, spec: str) -> str:
+    return "" if value is None else format(value, spec) if isinstance(value, (int, float)) else str(value)
+
+
+def write_sheet(data: Mapping[str, Any], root: str | Path, breath_space: bool = False) -> Path:
+    """``library.html``: a contact sheet of the shared library's clips (each clip's card:
+    ``sheet/<clip>.png``, its volume curve and largest offset map), the breath-space map when there
+    is one, and every run of index.json as a table. Pictures are linked, next to the page."""
+    import html
+
+    root = Path(root)
+    rows = data.get("runs", [])
+    library = data.get("library") or {}
+    cards = ""
+    by_clip = {r.get("name"): r for r in library.get("clip_ranges", [])}
+    for name in library.get("clips", []) if library.get("status") == "ok" else []:
+        info = by_clip.get(name, {})
+        cards += (f'<figure><img src="{html.escape(LIBRARY_CARD_FORMAT.format(name))}" alt="{html.escape(name)}">'
+                  f"<figcaption>{html.escape(name)}: {info.get('frame_count', '?')} frames at "
+                  f"{_cell(info.get('fps'), '.2f')} fps, rebuilt within {_cell(info.get('max_error_mm'), '.3f')} mm"
+                  "</figcaption></figure>")
+    header = "".join(f"<th>{html.escape(h)}</th>" for h in
+                     ("entry", "run", "status", *[label for _, label, _ in _CELL_KEYS], "targets met", "folder"))
+    body = ""
+    for row in rows:
+        metrics = row.get("metrics") or {}
+        judged = [t for t in row.get("targets", []) if t.get("met") is not None]
+        met = f"{sum(1 for t in judged if t['met'])} of {len(judged)}" if judged else ""
+        status = row["status"] if row["status"] == "ok" else f"failed: {row.get('error', '')}"
+        body += ("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in (row["entry"], row["name"], status))
+                 + "".join(f"<td>{_cell(metrics.get(k), spec)}</td>" for k, _, spec in _CELL_KEYS)
+                 + f"<td>{met}</td><td><a href=\"{html.escape(row['folder'])}/\">{html.escape(row['folder'])}</a>"
+                 "</td></tr>")
+    summary = f"{data.get('ok', 0)} of {len(rows)} runs ok"
+    if library.get("status") == "ok":
+        summary += (f"; {len(library.get('clips', []))} clips share {library.get('shapes')} blend shapes "
+                    f"({library.get('components')} components, each clip rebuilt within "
+                    f"{library.get('max_error_bound_mm')} mm): {', '.join(library.get('files', []))}")
+    elif library:
+        summary += f"; the shared files were not written: {library.get('error')}"
+    space = (f'<h2>Breath space (paper Fig. 7)</h2><img src="{BREATH_SPACE_PLOT_FILE}" alt="breath space">'
+             if breath_space else "")
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>tidal library</title>
+<style>
+body {{ font-family: sans-serif; margin: 2em; color: #222; }}
+figure {{ display: inline-block; margin: 0.5em; vertical-align: top; width: 320px; }}
+figcaption {{ color: #555; font-size: 0.85em; }}
+table {{ border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }}
+td, th {{ border: 1px solid #ccc; padding: 0.2em 0.5em; }}
+</style></head><body>
+<h1>tidal library</h1>
+<p>{html.escape(summary)}</p>
+{"<h2>Clips</h2>" + cards if cards else ""}
+{space}
+<h2>Runs</h2>
+<table><tr>{header}</tr>{body}</table>
+</body></html>
+"""
+    path = root / SHEET_FILE
+    _write_text(path, page)
+    return path

@@ -107,3 +107,36 @@ def _new_figure():
 
 def _save(figure: Figure, path: str | Path) -> None:
     figure.savefig(path, format="png", dpi=FIGURE_DPI, metadata=PNG_METADATA)
+
+
+CARD_SIZE_IN = (3.2, 4.0)  #: a library contact-sheet card: 320 x 400 pixels
+
+
+def plot_clip_card(clip, title: str, path: str | Path) -> None:
+    """A library contact-sheet card of one clip, as PNG: its lung volume over the loop (top) and its
+    largest offset map (bottom: each vertex's largest displacement [mm] from the clip's own rest
+    shape over the loop, drawn on the skin's UV layout, u around from the front midline, v up)."""
+    offsets = np.asarray(clip.offsets)
+    largest_mm = np.sqrt(np.max(np.sum(offsets * offsets, axis=2), axis=0)) * 1e3
+    uv = np.asarray(clip.uv)
+    time = np.arange(clip.frame_count + 1) / clip.fps
+    volume = np.append(np.asarray(clip.lung_volume_l), clip.lung_volume_l[0])   # the loop closed
+    with matplotlib.style.context("default"):
+        figure = Figure(figsize=CARD_SIZE_IN, dpi=FIGURE_DPI, layout="constrained")
+        FigureCanvasAgg(figure)
+        top, bottom = figure.subplots(2, 1, height_ratios=(1.0, 1.6))
+        top.plot(time, volume, linewidth=1.5)
+        top.set_title(title, fontsize=9)
+        top.set_xlabel("time [s]", fontsize=8)
+        top.set_ylabel("lung volume [L]", fontsize=8)
+        top.tick_params(labelsize=7)
+        top.grid(True, alpha=0.3)
+        shading = bottom.tripcolor(uv[:, 0], uv[:, 1], np.asarray(clip.faces), largest_mm, shading="gouraud",
+                                   cmap="magma")
+        bottom.set_xlabel("u (around, from the front)", fontsize=8)
+        bottom.set_ylabel("v (up)", fontsize=8)
+        bottom.tick_params(labelsize=7)
+        bar = figure.colorbar(shading, ax=bottom, fraction=0.08)
+        bar.set_label(f"largest offset [mm] (max {largest_mm.max():.1f})", fontsize=8)
+        bar.ax.tick_params(labelsize=7)
+        _save(figure, path)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-from exporters import EXPORT_MANIFEST_FILE, ExportOptions, export_files
+from exporters import EXPORT_MANIFEST_FILE, VAT_FILES, ExportOptions, export_files
 
 #: top-level packages of tidal: imports of anything else (numpy, MuJoCo, ...) are not followed
 TIDAL_PACKAGES = ("core", "sim", "skinning", "exporters", "characters", "pipeline", "configs")
@@ -58,6 +58,17 @@ PREVIEW_FILE = "preview.gif"
 SCHEDULE_PLOT_FILE = "breath_schedule.png"
 CHARACTER_FORMATS = ("usd", "gltf", "vat")
 BREATH_SCHEDULE_FILE = "vat/breath_schedule.json"
+LIBRARY_BASIS_FILE = "library_basis.npz"
+LIBRARY_USD_FILE = "library.usda"
+LIBRARY_GLTF_FILE = "library.glb"
+LIBRARY_SUMMARY_FILE = "library.json"
+LIBRARY_CARD_FORMAT = "sheet/{}.png"   #: a clip's contact-sheet card, by clip name
+
+
+def library_files(config: "RunConfig") -> tuple[str, ...]:
+    """What the ``library`` stage writes for the clips named ``config.styles``."""
+    return (LIBRARY_BASIS_FILE, LIBRARY_SUMMARY_FILE, LIBRARY_USD_FILE, LIBRARY_GLTF_FILE, *VAT_FILES,
+            *(LIBRARY_CARD_FORMAT.format(name) for name in config.styles))
 
 
 @dataclass(frozen=True)
@@ -218,6 +229,11 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     # a user's character breathing tidal's clips while its motion plays; inputs: breath:<style> (each
     # style's clip.npz), character (and rig, weights), motion, joint_map, whichever are given
     Stage("apply", "apply", (), lambda c: c.apply.files(), lambda c: {"apply": c.apply.as_dict()}),
+    # a library's clips on one shared basis (``tidal library``): inputs are named by clip
+    # (``config.styles``), each a clip.npz; the skin config gives the bound and the nominal rate
+    Stage("library", "library", (), library_files,
+          lambda c: {"clips": list(c.styles), "export": c.export.as_dict(), "fps": c.skin.fps,
+                     "max_basis_error_mm": c.skin.max_basis_error_mm}),
 )}
 
 
