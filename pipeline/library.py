@@ -579,6 +579,7 @@ def index_entry(outcome: RunOutcome, root: str | Path) -> dict:
         skin = _read_json(run.folder / SKIN_METRICS_FILE) or {}
         row["skin"] = {"basis_components": skin.get("basis_components"), "basis_shapes": skin.get("basis_shapes")}
         row["clip"] = Path(os.path.relpath(run.folder / CLIP_FILE, root)).as_posix()
+        row["library_clip"] = run.clip   # its name in library.usda, library.glb and vat/vat.json
     return row
 
 

@@ -175,21 +175,33 @@ def _without_tasks_ran(path: Path) -> dict:
     return data
 
 
-def _assert_same_tree(got: Path, want: Path, *, index_tasks_ran: bool = True) -> None:
-    """The two folders hold the same files (but run.log) with the same bytes. ``index_tasks_ran=False``:
-    index.json is compared without its rows' ``tasks_ran`` (a rerun counts only what it ran)."""
+def _tree_problems(got: Path, want: Path, *, index_tasks_ran: bool = True) -> list[str]:
+    """How ``got`` differs from ``want``: files only in one, files whose bytes differ (run.log aside).
+    ``index_tasks_ran=False``: index.json is compared without its rows' ``tasks_ran`` (what a rerun ran)."""
     mine, theirs = _files(got), _files(want)
-    assert sorted(mine) == sorted(theirs), (f"only in {got}: {sorted(set(mine) - set(theirs))}; "
-                                            f"only in {want}: {sorted(set(theirs) - set(mine))}")
+    problems = [f"only in {where}: {names}" for where, names in ((got, sorted(set(mine) - set(theirs))),
+                                                                (want, sorted(set(theirs) - set(mine)))) if names]
     differing = []
-    for name in mine:
+    for name in sorted(set(mine) & set(theirs)):
         if name == "index.json" and not index_tasks_ran:
             if _without_tasks_ran(mine[name]) != _without_tasks_ran(theirs[name]):
                 differing.append(name)
         elif mine[name].read_bytes() != theirs[name].read_bytes():
             differing.append(name)
-    assert not differing, f"{len(differing)} files differ: {differing}\n" + "\n".join(
-        _text_diff(mine[n], theirs[n]) for n in differing[:3])
+    if differing:
+        problems.append(f"{len(differing)} files differ: {differing}\n"
+                        + "\n".join(_text_diff(mine[n], theirs[n]) for n in differing[:3]))
+    return problems
+
+
+def _assert_like_reference(out: Path, reference: Path, **kwargs) -> None:
+    """``out`` holds the reference's files, byte for byte (run.log aside), and no staging folder or
+    temporary file: every problem found, in one message."""
+    problems = _tree_problems(out, reference, **kwargs)
+    debris = _debris(out)
+    if debris:
+        problems.insert(0, f"staging folders or temporary files left: {debris}")
+    assert not problems, "\n".join(problems)
 
 
 @dataclass(frozen=True)
@@ -312,8 +324,7 @@ def test_a_scheduler_and_two_worker_processes_write_the_local_bytes(tmp_path, sp
     index = json.loads((out / "index.json").read_text())
     assert [r["status"] for r in index["runs"]] == ["ok"] * 6
     assert sum(r["tasks_ran"] for r in index["runs"]) == sum(len(r.stages) for r in _runs(spec, out)) == 13
-    _assert_same_tree(out, reference)
-    assert not _debris(out)
+    _assert_like_reference(out, reference)
 
 
 def test_a_worker_killed_mid_library_loses_nothing(tmp_path, spec, reference, cluster):
@@ -340,8 +351,7 @@ def test_a_worker_killed_mid_library_loses_nothing(tmp_path, spec, reference, cl
         code = proc.wait(timeout=LIBRARY_TIMEOUT)
         assert code == 0, _tail(log)
         assert [r["status"] for r in json.loads((out / "index.json").read_text())["runs"]] == ["ok"] * 6
-        assert not _debris(out), f"left behind by the killed worker: {_debris(out)}"
-        _assert_same_tree(out, reference)
+        _assert_like_reference(out, reference)
     finally:
         _stop(proc)
 
@@ -362,7 +372,6 @@ def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_pa
     assert finished and len(finished) < len(runs), f"{len(finished)} of {len(runs)} runs had finished at the kill"
     assert not (out / "index.json").exists()
     before = _mtimes(r.folder for r in finished)
-    debris_at_kill = _debris(out)
 
     result = _tidal(*command, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
@@ -372,5 +381,4 @@ def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_pa
     folder = {r.folder: r.folder.relative_to(out).as_posix() for r in runs}
     assert {folder[r.folder]: rows[folder[r.folder]]["tasks_ran"] for r in runs} == \
         {folder[r.folder]: len(r.stages) - len(recorded[r.folder]) for r in runs}    # 0 for the finished ones
-    assert not _debris(out), f"left behind by the kill ({debris_at_kill} at the kill): {_debris(out)}"
-    _assert_same_tree(out, reference, index_tasks_ran=False)
+    _assert_like_reference(out, reference, index_tasks_ran=False)
