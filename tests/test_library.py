@@ -7,7 +7,8 @@ import json
 import pytest
 
 from pipeline.cli import main
-from pipeline.library import breath_space_plot, expand, load_spec
+from pipeline.config import load_style
+from pipeline.library import breath_space_plot, contraction_level, expand, load_spec
 
 TINY = """
 [[entry]]
@@ -116,10 +117,17 @@ def test_a_tiny_library_on_two_workers(tmp_path, capsys):
 def test_the_breath_space_preset_expands_to_300_runs(tmp_path):
     library = expand(load_spec(preset="breath_space"), tmp_path)
     assert len(library.runs) >= 300 and library.breath_space == "space"
-    periods = {60.0 / r.config.style.rate_bpm for r in library.runs}
-    levels = {r.config.style.diaphragm_r for r in library.runs}
-    assert len(periods) >= 20 and len(levels) >= 15
-    assert min(periods) == pytest.approx(0.5) and max(periods) == pytest.approx(4.5)
+    periods = {round(60.0 / r.config.style.rate_bpm, 9) for r in library.runs}
+    levels = {round(contraction_level(r.config.style), 6) for r in library.runs}
+    assert len(periods) == 19 and len(levels) == 16 and len(library.runs) == 19 * 16
+    assert min(periods) == pytest.approx(0.5) and max(periods) == pytest.approx(5.0)   # the paper's 0.5-4.5 s and on
+    # the published casual and slow/deep styles are points of the map
+    for name in ("casual", "slow_deep"):
+        style = load_style(name)
+        assert round(contraction_level(style), 6) in levels and round(style.period_s, 9) in periods
+        assert any(r.config.style.diaphragm_r == style.diaphragm_r and r.config.style.period_s == style.period_s
+                   and r.config.style.intercostal_r_mean == style.intercostal_r_mean
+                   and r.config.style.intercostal_r_amplitude == style.intercostal_r_amplitude for r in library.runs)
     assert all([t.stage.name for t in r.plan] == ["simulate"] for r in library.runs)
     assert len({r.folder for r in library.runs}) == len(library.runs)
     assert not any(tmp_path.iterdir())                               # expanding writes nothing

@@ -361,9 +361,12 @@ def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_pa
     runs = _runs(spec, out)
     command = ["library", spec, "--out", out, "--workers", 2, "--quiet"]
     proc = _spawn([*TIDAL, *command], log, cwd=tmp_path, start_new_session=True)
+    T0 = time.monotonic()
     try:
         _wait_for(lambda: any(r.finished for r in runs), LIBRARY_TIMEOUT, "a finished run", proc, log)
+        print("TIMING first finished", time.monotonic() - T0)
         _kill_session(proc)
+        print("TIMING killed", time.monotonic() - T0)
     finally:
         if proc.poll() is None:
             _kill_session(proc)
@@ -374,6 +377,7 @@ def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_pa
     before = _mtimes(r.folder for r in finished)
 
     result = _tidal(*command, cwd=tmp_path)
+    print("TIMING rerun", time.monotonic() - T0, [r.folder.name for r in finished])
     assert result.returncode == 0, result.stderr
     assert _mtimes(r.folder for r in finished) == before                  # finished runs: not redone
     rows = {row["folder"]: row for row in json.loads((out / "index.json").read_text())["runs"]}
