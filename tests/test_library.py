@@ -138,3 +138,15 @@ def test_the_breath_space_heat_map_of_fake_metrics(tmp_path):
              for i in range(8) for j in range(10)]
     path = breath_space_plot(cells, tmp_path / "breath_space.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_a_library_too_tall_for_its_one_vertex_texture_is_refused_before_it_runs(tmp_path, capsys):
+    """30 slow clips (10-15 s a breath at 30 fps: about 375 frames each) pass the texture's 8192 rows."""
+    spec, out = tmp_path / "spec.toml", tmp_path / "out"
+    spec.write_text('[[entry]]\nname = "slow"\nbase = "casual"\nstages = ["clip"]\nseconds = 40.0\n'
+                    '[entry.grid]\nrate_bpm = { start = 4.0, stop = 6.0, count = 30 }\n')
+    code, stdout, err = _run(capsys, "library", spec, "--out", out, "--workers", 1, "--quiet")
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tidal: error: entry must make clips of at most 8192 frames")
+    assert "30 clips" in lines[0] and not out.exists()
