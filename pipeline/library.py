@@ -473,19 +473,30 @@ def _error_text(exc: BaseException) -> str:
     return " ".join(str(exc).splitlines()) or type(exc).__name__
 
 
-def _wait(futures: list, progress) -> None:
+def _wait(futures: list, progress, results: dict) -> None:
+    """Wait for ``futures``; each one's result (or exception) goes into ``results`` by key as it
+    finishes. Held here, a result survives the worker that computed it: when that worker dies
+    later, Dask recomputes the task for the tasks after it, and the recomputation, finding the
+    files current, would report that it ran nothing."""
     import distributed
 
-    for _ in distributed.as_completed(futures):
+    for future, result in distributed.as_completed(futures, with_results=True, raise_errors=False):
+        results.setdefault(future.key, result)
         if progress is not None:
             progress.update(1)
 
 
-def _first_error(futures: list) -> BaseException | None:
-    for future in futures:   # the first task that failed (the ones after it fail with its error)
-        if future.status != "finished":
-            return future.exception()
+def _first_error(futures: list, results: dict) -> BaseException | None:
+    """The first task's error in plan order (the ones after it fail with it), or None."""
+    for future in futures:
+        result = results.get(future.key)
+        if isinstance(result, BaseException):
+            return result
     return None
+
+
+def _ran(futures: list, results: dict) -> int:
+    return sum(1 for f in futures if getattr(results.get(f.key), "ran", False))
 
 
 def run_library(library: Library, client, *, force: bool = False, progress: bool = False) -> LibraryOutcome:
@@ -505,11 +516,13 @@ def run_library(library: Library, client, *, force: bool = False, progress: bool
     Returns
     -------
     LibraryOutcome
-        Run outcomes in the library's order.
+        Run outcomes in the library's order. When every task has finished, what writers killed
+        on the way left in the library's folder (staging folders, temporary files) is removed.
     """
     from sim.simulate import SimulationDiverged
 
     from .executors import DaskExecutor
+    from .outputs import sweep_stale
 
     executor = DaskExecutor(client, force=force)
     per_run = [executor.submit(run.plan) for run in library.runs]
@@ -520,17 +533,16 @@ def run_library(library: Library, client, *, force: bool = False, progress: bool
 
         bar = tqdm(total=len(everything) + (1 if library.clip_runs else 0), desc="library", unit="task",
                    file=sys.stderr)
+    results: dict = {}
     try:
-        _wait(everything, bar)
+        _wait(everything, bar, results)
         outcomes = []
         for run, futures in zip(library.runs, per_run):
-            outcome = RunOutcome(run)
-            exc = _first_error(futures)
+            outcome = RunOutcome(run, ran=_ran(futures, results))
+            exc = _first_error(futures, results)
             if exc is not None:
                 outcome.error = _error_text(exc)
                 outcome.diverged = isinstance(exc, SimulationDiverged) or type(exc).__name__ == "SimulationDiverged"
-            done = [f for f in futures if f.status == "finished"]
-            outcome.ran = sum(1 for result in client.gather(done) if result.ran)
             outcomes.append(outcome)
         result = LibraryOutcome(outcomes)
         made = [o.run for o in outcomes if o.error is None and o.run.clip is not None]
@@ -538,15 +550,18 @@ def run_library(library: Library, client, *, force: bool = False, progress: bool
         if shared is not None:
             result.shared_clips = [r.clip for r in made]
             futures = executor.submit([shared])
-            _wait(futures, bar)
-            exc = _first_error(futures)
+            _wait(futures, bar, results)
+            exc = _first_error(futures, results)
             if exc is not None:
                 result.shared_error = _error_text(exc)
             else:
-                result.shared_ran = bool(futures[0].result().ran)
+                result.shared_ran = _ran(futures, results) > 0
     finally:
         if bar is not None:
             bar.close()
+    # every task has finished: what is left of a writer killed on the way (a lost worker, a killed
+    # earlier client) is stale
+    sweep_stale(library.root)
     return result
 
 

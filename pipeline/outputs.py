@@ -146,6 +146,28 @@ class OutputDir:
         self._created.clear()
 
 
+def sweep_stale(root: str | Path) -> list[Path]:
+    """Remove what killed writers left under ``root``: staging folders (``.tidal-staging-*``) and
+    hidden temporary files (``.<name>.tmp``), which a process killed with SIGKILL cannot clean up.
+
+    Call it only when no writer can be at work under ``root`` (every task of the command has
+    finished): a live writer's staging folder looks the same. Returns what was removed.
+    """
+    removed = []
+    root = Path(root)
+    if not root.is_dir():
+        return removed
+    for path in sorted(root.rglob(STAGING_PREFIX + "*")):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    for path in sorted(root.rglob(".*.tmp")):
+        if path.is_file() or path.is_symlink():
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
 def to_jsonable(value: Any) -> Any:
     """``value`` with numpy types, tuples and non-finite floats made plain JSON values."""
     if isinstance(value, dict):

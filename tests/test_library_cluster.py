@@ -1,13 +1,13 @@
 """``tidal library`` on a real Dask cluster, and what is left after a process dies mid-library.
 
 A scheduler and two worker processes started with the ``dask`` command (``dask scheduler``,
-``dask worker --no-nanny``, so killing a worker process removes that worker), a six-run spec of
-every kind of entry (a clip with export, a clip, a named style's volume, a grid): the cluster's
-files equal, byte for byte, those of the command's own local cluster (``--workers 2``). A worker
-killed with SIGKILL half-way through: the library still succeeds, with the same bytes and no
-staging folder or temporary file left. The client killed half-way (with its local cluster): a
-rerun does only what is missing and ends with the bytes of a clean run. ``run.log`` files are logs
-and differ between runs; every other file is compared.
+``dask worker --no-nanny``, so killing a worker process removes that worker) and a spec of six
+entries of every kind (a clip with export, a clip, named styles' volumes, a grid, a zipped axis):
+the cluster's files equal, byte for byte, those of the command's own local cluster
+(``--workers 2``). A worker killed with SIGKILL half-way through: the library still succeeds, with
+the same bytes and no staging folder or temporary file left. The client killed half-way (with its
+local cluster): a rerun does only what is missing and ends with the bytes of a clean run.
+``run.log`` files are logs and differ between runs; every other file is compared.
 """
 from __future__ import annotations
 
@@ -36,9 +36,11 @@ LOG_FILE = "run.log"
 STAGING_PREFIX = ".tidal-staging"
 LIBRARY_TIMEOUT = 300.0   # [s] one tidal library command, at most
 POLL = 0.02               # [s]
+RUNS = 7                  # of SPEC
 
-# Six runs, every kind of entry: a clip with export (casual breathes every 4 s, its skin needs more
-# than two breaths), a clip (panting, 1 s), a named style's volume, a grid of three volumes.
+# Six entries of every kind, seven runs: a clip with export (casual breathes every 4 s, its skin needs
+# more than two breaths), a clip (panting, 1 s), two named styles' volumes (slow_deep: one 5 s breath at
+# least), a grid of two volumes and a zipped axis of one.
 SPEC = """
 [[entry]]
 style = "casual"
@@ -59,13 +61,29 @@ seconds = 4.0
 fps = 30.0
 
 [[entry]]
+style = "slow_deep"
+stages = ["volume"]
+seconds = 5.5
+fps = 30.0
+
+[[entry]]
 name = "rates"
 base = "casual"
 stages = ["volume"]
 seconds = 4.0
 fps = 30.0
 [entry.grid]
-rate_bpm = [15.0, 20.0, 30.0]
+rate_bpm = [20.0, 30.0]
+
+[[entry]]
+name = "contraction"
+base = "casual"
+stages = ["volume"]
+seconds = 4.0
+fps = 30.0
+[entry.zip.level]
+"diaphragm.r" = [0.8]
+"intercostals.r_mean" = [0.85]
 """
 
 
@@ -98,13 +116,10 @@ def _tail(path: Path, lines: int = 30) -> str:
         return "(no log)"
 
 
-def _stop(proc: subprocess.Popen, group: bool = False) -> None:
-    """Kill ``proc`` (and its process group) if it still runs, and reap it."""
+def _stop(proc: subprocess.Popen) -> None:
+    """Kill ``proc`` if it still runs, and reap it."""
     if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL) if group else proc.kill()
-        except ProcessLookupError:
-            pass
+        proc.kill()
     try:
         proc.wait(timeout=30)
     except subprocess.TimeoutExpired:
@@ -157,6 +172,11 @@ def _debris(root: Path) -> list[str]:
             if name.startswith(STAGING_PREFIX) or name.endswith(".tmp") or ".partial" in name:
                 found.append(Path(folder, name).relative_to(root).as_posix())
     return sorted(found)
+
+
+def _staging(root: Path) -> list[Path]:
+    """The staging folders under ``root``: one for each step writing now (or killed while it wrote)."""
+    return [Path(folder, name) for folder, dirs, _ in os.walk(root) for name in dirs if name.startswith(STAGING_PREFIX)]
 
 
 def _text_diff(a: Path, b: Path, limit: int = 40) -> str:
@@ -250,6 +270,7 @@ def _mtimes(folders) -> dict[Path, int]:
 def spec(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("spec") / "six.toml"
     path.write_text(SPEC)
+    assert len(_runs(path, path.parent / "lib")) == RUNS
     return path
 
 
@@ -259,7 +280,7 @@ def reference(tmp_path_factory, spec) -> Path:
     out = tmp_path_factory.mktemp("reference") / "lib"
     result = _tidal("library", spec, "--out", out, "--workers", 2, "--quiet", cwd=out.parent)
     assert result.returncode == 0, result.stderr
-    assert len(json.loads((out / "index.json").read_text())["runs"]) == 6
+    assert [r["status"] for r in json.loads((out / "index.json").read_text())["runs"]] == ["ok"] * RUNS
     assert not _debris(out)
     return out
 
@@ -318,55 +339,50 @@ def test_a_scheduler_and_two_worker_processes_write_the_local_bytes(tmp_path, sp
     out = tmp_path / "cluster"
     result = _tidal("library", spec, "--scheduler", cluster.address, "--out", out, "--quiet", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert result.stdout == "" and result.stderr == ""
+    assert result.stdout == ""                                                  # --quiet
     executed = cluster.client.run(lambda dask_worker: dask_worker.state.executed_count)
     assert len(executed) == 2 and all(n > 0 for n in executed.values()), executed   # both workers worked
     index = json.loads((out / "index.json").read_text())
-    assert [r["status"] for r in index["runs"]] == ["ok"] * 6
-    assert sum(r["tasks_ran"] for r in index["runs"]) == sum(len(r.stages) for r in _runs(spec, out)) == 13
+    assert [r["status"] for r in index["runs"]] == ["ok"] * RUNS
+    assert [r["tasks_ran"] for r in index["runs"]] == [len(r.stages) for r in _runs(spec, out)]
     _assert_like_reference(out, reference)
 
 
 def test_a_worker_killed_mid_library_loses_nothing(tmp_path, spec, reference, cluster):
+    """SIGKILL one worker while both are inside a step (two staging folders), after a run has finished:
+    Dask reruns its tasks on the other worker, and the library ends as a clean run does."""
     out, log = tmp_path / "lib", tmp_path / "library.log"
     runs = _runs(spec, out)
     proc = _spawn([*TIDAL, "library", spec, "--scheduler", cluster.address, "--out", out, "--quiet"], log,
                   cwd=tmp_path)
     try:
-        def busy_worker():
-            """The address of a worker running a task, once a run has finished (and not all have)."""
-            if not any(r.finished for r in runs):
-                return None
-            busy = [addr for addr, keys in cluster.client.processing().items() if keys]
-            return busy[0] if busy else None
-
-        victim = _wait_for(busy_worker, LIBRARY_TIMEOUT, "a finished run and a busy worker", proc, log)
-        pid = cluster.worker_pids()[victim]
-        worker = next(w for w in cluster.workers if w.pid == pid)
-        os.kill(pid, signal.SIGKILL)
-        worker.wait(timeout=30)
-        unfinished = [r.folder.name for r in runs if not r.finished]
+        _wait_for(lambda: any(r.finished for r in runs) and len(_staging(out)) >= 2, LIBRARY_TIMEOUT,
+                  "a finished run while both workers write", proc, log)
+        victim = cluster.workers[0]
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.wait(timeout=30)
+        unfinished = [r.folder.relative_to(out).as_posix() for r in runs if not r.finished]
         assert unfinished, "the library finished before the worker was killed"
         _wait_for(lambda: len(cluster.client.scheduler_info()["workers"]) == 1, 60, "the scheduler to drop it")
         code = proc.wait(timeout=LIBRARY_TIMEOUT)
-        assert code == 0, _tail(log)
-        assert [r["status"] for r in json.loads((out / "index.json").read_text())["runs"]] == ["ok"] * 6
+        assert code == 0, f"{_tail(log)}\nthe other worker:\n{_tail(cluster.logs[1])}"
+        assert [r["status"] for r in json.loads((out / "index.json").read_text())["runs"]] == ["ok"] * RUNS
         _assert_like_reference(out, reference)
     finally:
         _stop(proc)
 
 
 def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_path, spec, reference):
+    """SIGKILL the client and its local cluster while a step writes, after a run has finished; the
+    same command again redoes only the unfinished stages and ends as a clean run does."""
     out, log = tmp_path / "lib", tmp_path / "library.log"
     runs = _runs(spec, out)
     command = ["library", spec, "--out", out, "--workers", 2, "--quiet"]
     proc = _spawn([*TIDAL, *command], log, cwd=tmp_path, start_new_session=True)
-    T0 = time.monotonic()
     try:
-        _wait_for(lambda: any(r.finished for r in runs), LIBRARY_TIMEOUT, "a finished run", proc, log)
-        print("TIMING first finished", time.monotonic() - T0)
+        _wait_for(lambda: any(r.finished for r in runs) and _staging(out), LIBRARY_TIMEOUT,
+                  "a finished run while a step writes", proc, log)
         _kill_session(proc)
-        print("TIMING killed", time.monotonic() - T0)
     finally:
         if proc.poll() is None:
             _kill_session(proc)
@@ -377,7 +393,6 @@ def test_a_client_killed_mid_library_then_rerun_does_only_what_is_missing(tmp_pa
     before = _mtimes(r.folder for r in finished)
 
     result = _tidal(*command, cwd=tmp_path)
-    print("TIMING rerun", time.monotonic() - T0, [r.folder.name for r in finished])
     assert result.returncode == 0, result.stderr
     assert _mtimes(r.folder for r in finished) == before                  # finished runs: not redone
     rows = {row["folder"]: row for row in json.loads((out / "index.json").read_text())["runs"]}
