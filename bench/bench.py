@@ -52,22 +52,26 @@ Values are printed with 4 significant digits.
 
 Library figures (last; both cores; ``TIDAL_BENCH_LIBRARY=0`` skips them)
 -----------------------------------------------------------------------
-``tidal library --preset breath_space`` (``configs/libraries/breath_space.toml``, 300 volume-only
-runs of the casual style, 12 s recorded at 30 fps) into a temporary folder, about 5 minutes. This is
-the one part that uses both cores: every process it starts (``subprocess``, never this one) has its
-CPU affinity reset to all CPUs (``os.sched_setaffinity`` in ``preexec_fn``) and inherits the one
-thread per numba/OpenMP/BLAS set above, so each Dask worker is one single-threaded process. The
-bench starts the cluster itself: ``dask scheduler --scheduler-file F --no-dashboard --port 0`` and
-two ``dask worker ADDR --nthreads 1 --no-nanny`` (the ``dask`` next to ``sys.executable``), then
-runs ``tidal library --preset breath_space --scheduler ADDR --out DIR --quiet`` as a subprocess
-(``PYTHONPATH`` is this checkout for all of them). One run gives both the time and the client's
-memory; the LocalCluster path (``--workers 2``) is not timed, as its start-up is the part of
-``breath_space_s`` the user would otherwise pay.
+``tidal library --preset breath_space`` (``configs/libraries/breath_space.toml``: about 300
+volume-only runs of the casual style, 12 s recorded at 30 fps; the count is read from the result)
+into a temporary folder, about 5 minutes. This is the one part that uses both cores: every process
+it starts (``subprocess``; this process stays pinned) has its CPU affinity reset to all CPUs
+(``os.sched_setaffinity`` in ``preexec_fn``) and inherits the one numba/OpenMP/BLAS thread set
+above, so each Dask worker is one single-threaded process. Anything else running on the machine
+takes cores from the workers and shows in these figures.
+
+The bench starts the cluster itself, on 127.0.0.1: ``dask scheduler --scheduler-file F --port 0
+--no-dashboard`` and two ``dask worker ADDR --nthreads 1 --no-nanny`` (the ``dask`` next to
+``sys.executable``, scratch space in the temporary folder), then runs ``tidal library --preset
+breath_space --scheduler ADDR --out DIR --quiet`` as a subprocess (``PYTHONPATH``: this checkout).
+That one run gives both the time and the client's own memory, which ``--workers 2`` could not
+separate (the LocalCluster's workers are the client's children). The LocalCluster path is not
+timed; what it adds is its cluster start-up, which ``library_cluster_start_s`` stands for.
 
 breath_space_s, breath_space_s_target
     Wall time of that ``tidal library ... --scheduler ADDR`` process, from its start until it has
-    exited (spec checked and expanded, every run submitted and finished, index.json and
-    breath_space.png written), on the already running 2-worker cluster: it does not include the
+    exited (spec checked and expanded, every run submitted and finished, index.json and the
+    breath-space map written), on the already running 2-worker cluster: it does not include the
     cluster's start-up. The end-to-end time with start-up is ``breath_space_s +
     library_cluster_start_s``. Target: 300 s.
 library_cluster_start_s
@@ -76,6 +80,10 @@ library_cluster_start_s
 breath_space_runs, breath_space_failed
     The runs in ``DIR/index.json`` (read from there, not from the spec) and those with status
     ``failed``. A failed run makes ``tidal library`` exit 2 or 3; the figures are still printed.
+breath_space_no_volume
+    The index rows without a tidal volume (``metrics.tidal_volume_l`` missing or null), whatever
+    their status: equal to ``breath_space_failed`` when every run that made no recording is
+    reported as failed.
 library_peak_client_mib
     The peak memory (max RSS, MiB) of the ``tidal library`` client process alone, from
     ``os.wait4``'s ``ru_maxrss``: with ``--scheduler`` the client starts no processes, so this is
@@ -93,6 +101,11 @@ library_efficiency, library_efficiency_vs_warm_run, library_efficiency_target
     ``library_single_run_s`` resp. ``library_warm_run_s`` (the stricter baseline: it pays no
     process start-up, which the library pays only once per worker). 1 is perfect scaling; the
     target is 0.8.
+library_workers_busy
+    The CPU time (user + system, from ``/proc/<pid>/stat``; not printed elsewhere) the two workers
+    used while the library ran, over ``workers x breath_space_s``. Near 1: the workers computed all
+    the time, and a low efficiency means each run costs more on a worker than alone; well below 1
+    with a low efficiency: the workers waited, for tasks or for a core another program held.
 """
 import os
 
@@ -527,6 +540,15 @@ def _spec_run(spec_path: Path) -> tuple[str, float, float]:
             float(entry.get("fps", DEFAULT_FPS)))
 
 
+def _cpu_s(pid: int) -> float | None:
+    """CPU time (user + system) a running process has used so far [s], from /proc (None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _stop(proc) -> None:
     """End a process this bench started (SIGTERM, then SIGKILL after 30 s)."""
     import subprocess
@@ -601,8 +623,8 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
         procs = []
         try:
             started = time.perf_counter()
-            procs.append(start([dask, "scheduler", "--scheduler-file", str(scheduler_file), "--no-dashboard",
-                                "--port", "0"], "scheduler.log"))
+            procs.append(start([dask, "scheduler", "--scheduler-file", str(scheduler_file), "--host", "127.0.0.1",
+                                "--port", "0", "--no-dashboard"], "scheduler.log"))
             while not scheduler_file.is_file():
                 if procs[0].poll() is not None or time.perf_counter() - started > CLUSTER_START_TIMEOUT_S:
                     raise RuntimeError(f"dask scheduler did not start:\n{log_tail('scheduler.log')}")
@@ -614,13 +636,16 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
                 except (ValueError, KeyError):
                     time.sleep(0.01)
             for n in range(LIBRARY_WORKERS):
-                procs.append(start([dask, "worker", address, "--nthreads", "1", "--no-nanny"], f"worker-{n}.log"))
+                procs.append(start([dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                    "--host", "127.0.0.1", "--local-directory", str(folder / f"worker-{n}")],
+                                   f"worker-{n}.log"))
             with distributed.Client(address, timeout=CLUSTER_START_TIMEOUT_S) as client:
                 client.wait_for_workers(LIBRARY_WORKERS, timeout=CLUSTER_START_TIMEOUT_S)
                 cluster_start_s = time.perf_counter() - started
 
             # The library's client, timed from outside; its own max RSS from wait4.
             out = folder / "library"
+            workers_cpu = [_cpu_s(p.pid) for p in procs[1:]]
             started = time.perf_counter()
             proc = start([*tidal, "library", *source, "--scheduler", address, "--out", str(out), "--quiet"],
                          "library.log")
@@ -632,6 +657,8 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
                 watchdog.cancel()
             library_s = time.perf_counter() - started
             proc.returncode = os.waitstatus_to_exitcode(status)
+            workers_cpu = [None if a is None or b is None else b - a
+                           for a, b in zip(workers_cpu, (_cpu_s(p.pid) for p in procs[1:]))]
         finally:
             for proc_ in reversed(procs):   # workers first, then the scheduler
                 _stop(proc_)
@@ -641,15 +668,18 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
         rows = json.loads(index.read_text())["runs"]
         runs = len(rows)
         failed = sum(1 for row in rows if row["status"] == "failed")
+        no_volume = sum(1 for row in rows if (row.get("metrics") or {}).get("tidal_volume_l") is None)
         # ru_maxrss is KiB on Linux, bytes on macOS
         peak_mib = usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
 
     per_worker = LIBRARY_WORKERS * library_s
+    busy = [] if None in workers_cpu else [("library_workers_busy", fmt(sum(workers_cpu) / per_worker))]
     return [
         ("breath_space_s", fmt(library_s)),
         ("breath_space_s_target", str(LIBRARY_TARGET_S)),
         ("breath_space_runs", str(runs)),
         ("breath_space_failed", str(failed)),
+        ("breath_space_no_volume", str(no_volume)),
         ("library_cluster_start_s", fmt(cluster_start_s)),
         ("library_peak_client_mib", fmt(peak_mib)),
         ("library_single_run_s", fmt(t_single)),
@@ -657,6 +687,7 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
         ("library_efficiency", fmt(runs * t_single / per_worker)),
         ("library_efficiency_vs_warm_run", fmt(runs * t_warm / per_worker)),
         ("library_efficiency_target", fmt(LIBRARY_EFFICIENCY_TARGET)),
+        *busy,
     ]
 
 

@@ -481,6 +481,8 @@ def _wait(futures: list, progress, results: dict) -> None:
     import distributed
 
     for future, result in distributed.as_completed(futures, with_results=True, raise_errors=False):
+        if future.status == "error":   # the result is then (type, exception, traceback)
+            result = future.exception()
         results.setdefault(future.key, result)
         if progress is not None:
             progress.update(1)

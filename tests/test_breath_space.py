@@ -18,7 +18,7 @@ from pipeline.library import expand, load_spec, run_library, write_breath_space,
 pytestmark = pytest.mark.slow
 
 PERIODS = (0.5, 1.5, 4.0, 5.0)
-LEVELS = (1, 3, 6)             #: indices into the preset's contraction levels: 3 is casual, 6 slow/deep
+LEVELS = (1, 4, 8)             #: indices into the preset's contraction levels: 4 is casual, 8 slow/deep
 TOLERANCE = 0.05
 
 
