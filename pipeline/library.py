@@ -661,8 +661,13 @@ def breath_space_cells(outcomes: Sequence[RunOutcome], rows: Sequence[Mapping[st
     return cells
 
 
+#: the published styles marked on the breath-space map when they are points of it
+MAP_STYLES = ("casual", "slow_deep")
+
+
 def write_breath_space(cells: Sequence[tuple[float, float, float | None]], root: str | Path) -> tuple[Path, Path]:
-    """``breath_space.json`` (the grid of tidal volumes) and ``breath_space.png`` (:func:`breath_space_plot`)."""
+    """``breath_space.json`` (the grid of tidal volumes) and ``breath_space.png`` (:func:`breath_space_plot`,
+    with the styles of ``MAP_STYLES`` marked where they are points of the map)."""
     root = Path(root)
     periods = sorted({round(c[0], 9) for c in cells})
     levels = sorted({round(c[1], 9) for c in cells})
@@ -676,11 +681,21 @@ def write_breath_space(cells: Sequence[tuple[float, float, float | None]], root:
             "tidal_volume_l_rows": "one row per contraction level, one column per period; null: a failed run"}
     json_path = root / BREATH_SPACE_DATA_FILE
     _write_text(json_path, json.dumps(data, indent=2) + "\n")
-    return json_path, breath_space_plot(cells, root / BREATH_SPACE_PLOT_FILE)
+    points = {}
+    for name in MAP_STYLES:
+        style = cfg_io.load_style(name)
+        at = (round(style.period_s, 9), round(contraction_level(style), 9))
+        if at[0] in periods and at[1] in levels:
+            points[name.replace("_", "/")] = at
+    return json_path, breath_space_plot(cells, root / BREATH_SPACE_PLOT_FILE, points)
 
 
-def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: str | Path) -> Path:
+def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: str | Path,
+                      points: Mapping[str, tuple[float, float]] | None = None) -> Path:
     """Heat map of steady-state tidal volume over breath period (x) and contraction (y), paper Fig. 7.
+
+    The adult tidal-volume range and the normal average are marked on the colour scale and drawn
+    as contours on the map.
 
     Parameters
     ----------
@@ -688,6 +703,8 @@ def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: 
         (period [s], contraction level, tidal volume [L]); None (a failed run) is a blank cell.
     path : str or Path
         The PNG to write.
+    points : mapping of str to (float, float), optional
+        Labelled points to mark, (period [s], contraction level) each (the published styles).
 
     Returns
     -------
@@ -708,7 +725,14 @@ def breath_space_plot(cells: Sequence[tuple[float, float, float | None]], path: 
     masked = np.ma.masked_invalid(grid)
     fig, ax = plt.subplots(figsize=(8.0, 5.5), dpi=100)
     mesh = ax.pcolormesh(periods, levels, masked, shading="nearest", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label="steady-state tidal volume [L]")
+    bar = fig.colorbar(mesh, ax=ax, label="steady-state tidal volume [L]")
+    for value in ADULT_RANGE_L:
+        bar.ax.axhline(value, color="white", linestyle="--", linewidth=1.5)
+    bar.ax.axhline(NORMAL_AVERAGE_L, color="red", linewidth=2.0)
+    for label, (period, level) in (points or {}).items():
+        ax.plot([period], [level], marker="o", markersize=7, markerfacecolor="none", markeredgecolor="white")
+        ax.annotate(label, (period, level), textcoords="offset points", xytext=(-6, 7), ha="right", color="white",
+                    fontsize=9)
     handles = []
     if len(periods) > 1 and len(levels) > 1 and masked.count() > 3:
         import matplotlib.lines as mlines
