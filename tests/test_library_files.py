@@ -18,6 +18,7 @@ import OpenImageIO as oiio
 import pytest
 from conftest import make_tiny_clip
 from test_export_gltf import Glb
+from test_export_usd import _validation_errors
 
 from core.errors import InputError
 from exporters.gltf import write_library_gltf
@@ -184,6 +185,23 @@ def test_each_variant_animation_and_frame_range_rebuilds_its_clip(tmp_path):
     assert root.GetCustomDataByKey(VARIANT_SET)["end_time_code"] == 12.0
     vat = json.loads((tmp_path / "vat" / "vat.json").read_text())
     assert vat["loop"] is False and vat["clips"][1]["first_row"] == 12 * vat["layout"]["rows_per_frame"]
+
+
+def test_the_library_usd_passes_validation_with_every_variant_selected(tmp_path):
+    from pxr import Sdf, Usd
+
+    _, library_clip = shared_basis([make_tiny_clip(), _second_clip()], ["first", "second"], fps=30.0)
+    usd = write_library_usd(library_clip, library_clip.meta["clips"], tmp_path / "library.usda")
+    used, errors = _validation_errors(usd)
+    assert errors == [], used
+    for variant in ("first", "second"):
+        layer = Sdf.Layer.OpenAsAnonymous(str(usd))
+        stage = Usd.Stage.Open(layer)
+        stage.GetDefaultPrim().GetVariantSet(VARIANT_SET).SetVariantSelection(variant)
+        selected = tmp_path / f"{variant}.usda"
+        layer.Export(str(selected))
+        used, errors = _validation_errors(selected)
+        assert errors == [], (used, variant)
 
 
 def test_a_clip_range_outside_the_frames_is_refused(tmp_path):
