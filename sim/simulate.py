@@ -3,14 +3,18 @@
 Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``); one numba kernel reads the
 anchor points and velocities, computes every element force and the gut pressure, turns forces on
 anchors into force + torque about each body's centre of mass (``xfrc_applied``) and advances the
-soft vertices; MuJoCo then integrates the skeleton with the same dt (``mj_step2``). Python does a
-handful of calls per step; everything per element or per vertex is in the kernels.
+soft vertices; MuJoCo then integrates the skeleton with the same dt (``mj_step2``). The steps
+between recorded frames run in one compiled loop (:func:`run_steps`) that calls MuJoCo's C
+functions itself, so Python runs once a frame, not once a step; everything per element or per
+vertex is in the kernels.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -43,6 +47,30 @@ def _keep_mujoco_warning(message: str) -> None:
 
 LAST_MUJOCO_WARNING: list[str] = []
 mujoco.set_mju_user_warning(_keep_mujoco_warning)
+
+
+def _mujoco_step_functions():
+    """``mj_step1`` and ``mj_step2`` of the MuJoCo library the Python bindings load, as ctypes
+    functions a numba kernel can call (model and data passed as their addresses), or None when the
+    library file is not where the bindings keep it.
+
+    Loading the same file again returns the library already loaded (one copy, one set of MuJoCo's
+    global callbacks). ``size_t`` stands for the two pointers: the same width and calling convention.
+    """
+    folder = Path(mujoco.__file__).parent
+    found = sorted(folder.glob("libmujoco.so*")) + sorted(folder.glob("libmujoco*.dylib")) + \
+        sorted(folder.glob("mujoco.dll"))
+    if not found:
+        return None
+    try:
+        library = ctypes.CDLL(str(found[0]))
+        prototype = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t)
+        return prototype(("mj_step1", library)), prototype(("mj_step2", library))
+    except (OSError, AttributeError):
+        return None
+
+
+MUJOCO_STEPS = _mujoco_step_functions()
 
 
 class SimulationDiverged(RuntimeError):
@@ -135,6 +163,39 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, explicit)
     out[0] = volume
     out[1] = pressure
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def run_steps(step1, step2, model_address, data_address, first, stop,
+              xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+              anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
+              ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
+              faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+              external_force, out):
+    """Steps ``first`` .. ``stop - 1``, each ``mj_step1``, :func:`coupled_step`, ``mj_step2``, in one
+    compiled loop: no Python between them.
+
+    ``step1`` and ``step2`` are MuJoCo's functions (``MUJOCO_STEPS``) called on the model and data
+    at those addresses; the MuJoCo arrays (``xpos`` ...) are views of that data, so they hold what
+    ``mj_step1`` has just computed. The other arguments are :func:`coupled_step`'s.
+
+    Returns
+    -------
+    int
+        ``stop``, or the first step after whose forces the gut's pressure is not finite (its surface
+        turned inside out); that step's ``mj_step2`` has not run.
+    """
+    for n in range(first, stop):
+        step1(model_address, data_address)
+        coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+                     anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
+                     ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, n,
+                     faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+                     external_force, out)
+        if not np.isfinite(out[1]):
+            return n
+        step2(model_address, data_address)
+    return stop
 
 
 @dataclass
@@ -230,6 +291,30 @@ class Simulator:
                            self.external_force, self._out)
         self._args_state = state
 
+    def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
+        """Steps ``first`` .. ``stop - 1`` (each ``mj_step1``, forces and soft step, ``mj_step2``).
+
+        One compiled loop (:func:`run_steps`) when MuJoCo's library could be loaded, else the same
+        calls from Python; the arithmetic, and so every result, is the same either way.
+
+        Returns
+        -------
+        int
+            ``stop``, or the first step whose gut pressure is not finite (before its ``mj_step2``).
+        """
+        if MUJOCO_STEPS is None:
+            for n in range(first, stop):
+                mujoco.mj_step1(self.mj, state.data)
+                self.forces_and_soft_step(state, chan_a, chan_r, n)
+                if not math.isfinite(self._out[1]):
+                    return n
+                mujoco.mj_step2(self.mj, state.data)
+            return stop
+        if self._args_state is not state:
+            self._bind(state)
+        return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], self.mj._address, state.data._address, first, stop,
+                         *self._args_head, chan_a, chan_r, *self._args_tail)
+
     def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
         """Advance the state by one timestep.
 
@@ -299,10 +384,9 @@ class Simulator:
             body = int(self.mj.dof_bodyid[dof]) if 0 <= dof < self.mj.nv else 0
             raise SimulationDiverged(t, f"rigid body {self.mj.body(body).name}",
                                      "MuJoCo reported an unstable acceleration")
-        if self._out[0] < 0.0:  # volume of the last step
-            raise SimulationDiverged(t, "the gut", "its surface turned inside out")
         finite_soft = bool(np.isfinite(state.node_pos).all())
         if finite_soft and not strains and np.isfinite(d.qpos).all():
+            self._check_gut(t)
             return
         if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
             bad = np.flatnonzero(~np.isfinite(d.xpos).all(axis=1))
@@ -321,6 +405,13 @@ class Simulator:
             detail = ("non-finite positions" if not finite[e]
                       else f"element {e} at {length[e] / max(rest[e], 1e-9):.2f} x rest length")
             raise SimulationDiverged(t, f"group {group}", detail)
+        self._check_gut(t)
+
+    def _check_gut(self, t: float) -> None:
+        """An inside-out gut, checked after the elements: a group that blew up turns it inside out,
+        and the group is the one to name."""
+        if self._out[0] < 0.0:  # volume of the last step
+            raise SimulationDiverged(t, "the gut", "its surface turned inside out")
 
 
 def steps_per_frame(timestep: float, fps: float) -> int | None:
@@ -422,7 +513,9 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
 
     # Compile (or load from numba's cache) every kernel on a throwaway state, so the timed loop below
     # measures simulation, not compilation.
-    sim.step(sim.initial_state(), chan_a, chan_r, 0)
+    warm = sim.initial_state()
+    sim.step(warm, chan_a, chan_r, 0)
+    sim.run_steps(warm, chan_a, chan_r, 1, 2)
     sim.lung_volume(state)
 
     bar = None
@@ -431,37 +524,43 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5,
                    disable=None)  # None: only on a terminal, so logs and errors stay clean
     started = time.perf_counter()
-    frame = 0
-    next_frame = int(frame_steps[0]) if n_frames else -1
-    step1, step2, forces = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step
     m, d = sim.mj, state.data
     bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]  # MuJoCo resets itself when it blows up
-    for n in range(n_total):
-        step1(m, d)
-        if n == next_frame:
-            state.time = n * dt
-            sim.anchor_positions(state)
-            sim.check_finite(state, strains=frame % strain_every == 0)
-            thorax[frame] = state.node_pos[model.thorax_nodes]
-            gut[frame] = state.node_pos[n_anchor:]
-            lung[frame] = sim.lung_volume(state)
-            ribs[frame] = sim.rib_angles_deg(state)
-            body_pos[frame] = d.xpos[1:]
-            body_quat[frame] = d.xquat[1:]
-            marks[frame] = state.node_pos[model.landmark_nodes]
-            forces(state, chan_a, chan_r, n)
-            gut_vol[frame] = sim._out[0]
-            frame += 1
-            next_frame = int(frame_steps[frame]) if frame < n_frames else -1
-        else:
-            forces(state, chan_a, chan_r, n)
-            # an inside-out gut has a finite volume but an infinite pressure: check both
-            if n % check_every == 0 and (not math.isfinite(sim._out[1]) or bad_qacc.number):
-                state.time = n * dt
-                sim.check_finite(state)
-        step2(m, d)
-        if bar is not None and n % 1000 == 999:
-            bar.update(1000)
+    n = 0
+    # The steps between frames run in compiled spans of at most check_every steps; after each span
+    # Python checks for a blow-up (an inside-out gut stops the span early; MuJoCo counts its own
+    # unstable accelerations). A frame's step is run here: its state is recorded between mj_step1
+    # and the forces, as the anchors, volumes and rib angles are measured there.
+    for frame, frame_step in enumerate([*frame_steps.tolist(), n_total]):
+        while n < frame_step:
+            stop = min(frame_step, (n // check_every + 1) * check_every)
+            reached = sim.run_steps(state, chan_a, chan_r, n, stop)
+            if reached < stop or bad_qacc.number:
+                state.time = reached * dt
+                sim.check_finite(state, strains=True)
+                if reached < stop:   # not refused after all: finish that step
+                    mujoco.mj_step2(m, d)
+                    stop = reached + 1
+            n = stop
+            if bar is not None:
+                bar.update(stop - bar.n)
+        if frame == n_frames:
+            break
+        mujoco.mj_step1(m, d)
+        state.time = n * dt
+        sim.anchor_positions(state)
+        sim.check_finite(state, strains=frame % strain_every == 0)
+        thorax[frame] = state.node_pos[model.thorax_nodes]
+        gut[frame] = state.node_pos[n_anchor:]
+        lung[frame] = sim.lung_volume(state)
+        ribs[frame] = sim.rib_angles_deg(state)
+        body_pos[frame] = d.xpos[1:]
+        body_quat[frame] = d.xquat[1:]
+        marks[frame] = state.node_pos[model.landmark_nodes]
+        sim.forces_and_soft_step(state, chan_a, chan_r, n)
+        gut_vol[frame] = sim._out[0]
+        mujoco.mj_step2(m, d)
+        n += 1
     state.time = n_total * dt
     if bar is not None:
         bar.close()
