@@ -1,8 +1,12 @@
 """tidal's .npz files: versioned, without pickles, byte-identical for equal data.
 
 Every file holds a ``format`` array naming what it is and its version (``tidal.clip/1``); readers
-refuse any other. Arrays are stored as ``.npy`` members of a deflate-compressed zip whose
-timestamps are fixed, so the same arrays always give the same bytes. ``save_dataclass`` and
+refuse any other. Arrays are stored as ``.npy`` members of an uncompressed zip (``ZIP_STORED``)
+whose timestamps are fixed, so the same arrays always give the same bytes. Not compressed, by
+measurement: deflate shrinks tidal's float arrays by about a sixth (a 60 s recording: 45.8 MB
+stored, 38.3-38.5 MB at levels 1-6) and costs six times the write (0.21 s stored, 1.2-1.5 s
+deflated) and the read (0.06 s against 0.35 s). Each member is streamed into the archive, never
+copied whole in memory first. ``save_dataclass`` and
 ``load_dataclass`` map a frozen dataclass of arrays onto such a file:
 
 - a ``dict`` field is stored as JSON text in ``<name>_json``;
@@ -12,7 +16,6 @@ timestamps are fixed, so the same arrays always give the same bytes. ``save_data
 """
 from __future__ import annotations
 
-import io
 import json
 import zipfile
 from dataclasses import fields
@@ -24,13 +27,12 @@ import numpy as np
 FORMAT_KEY = "format"
 JSON_SUFFIX = "_json"
 _DATE = (1980, 1, 1, 0, 0, 0)   # the zip format's earliest date: no clock in the bytes
-COMPRESS_LEVEL = 6
 
 T = TypeVar("T")
 
 
 def write_npz(path: str | Path, arrays: Mapping[str, Any], format: str) -> None:
-    """Write ``arrays`` and the ``format`` tag as a deterministic, deflate-compressed .npz.
+    """Write ``arrays`` and the ``format`` tag as a deterministic, uncompressed .npz.
 
     Parameters
     ----------
@@ -42,14 +44,14 @@ def write_npz(path: str | Path, arrays: Mapping[str, Any], format: str) -> None:
         ``kind/version``, e.g. ``tidal.recording/2``.
     """
     members = {**arrays, FORMAT_KEY: np.array(format)}
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as archive:
         for name in sorted(members):
-            buffer = io.BytesIO()
-            np.lib.format.write_array(buffer, np.asanyarray(members[name]), allow_pickle=False)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
+            info.compress_type = zipfile.ZIP_STORED
             info.external_attr = 0o644 << 16
-            archive.writestr(info, buffer.getvalue(), compresslevel=COMPRESS_LEVEL)
+            # zip64 always: a member may pass 2 GiB, and one header layout keeps the bytes repeatable
+            with archive.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(members[name]), allow_pickle=False)
 
 
 def read_npz(path: str | Path, format: str) -> dict[str, np.ndarray]:

@@ -13,6 +13,7 @@ bytes do not depend on how many threads the process that runs it has.
 from __future__ import annotations
 
 import contextlib
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -83,14 +84,15 @@ def run_task(task: Task, *, force: bool = False, cache: bool = True, progress: b
             return TaskResult(task, False, ())
         manifest.forget(stage.name)
     outputs = task.outputs
+    started = time.perf_counter()
     with (contextlib.nullcontext(staging) if staging is not None
           else OutputDir(task.folder, publish_first=stage.publish_first)) as out, one_blas_thread():
         stage.function()(task.config, inputs, out, progress)
         missing = [name for name in outputs if not (out.root / name).is_file()]
         if missing:
             raise RuntimeError(f"stage {stage.name} did not write {', '.join(missing)}")
-    if staging is None:
-        log.info(f"wrote {written_list(task.folder, list(outputs))}")
+    if staging is None:   # the stage's wall time: the log is the one place timings go
+        log.info(f"wrote {written_list(task.folder, list(outputs))} ({time.perf_counter() - started:.2f} s)")
     if manifest is not None:
         manifest.record(stage.name, key, outputs)
     return TaskResult(task, True, outputs)

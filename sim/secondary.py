@@ -17,6 +17,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from core.errors import InputError
 from core.geometry import icosphere
@@ -108,6 +109,38 @@ class SecondaryRecording:
                    arm_body_names=tuple(str(n) for n in need("arm_body_names")),
                    arm_positions=need("arm_positions"), arm_quaternions=need("arm_quaternions"),
                    volume_error_max=json.loads(str(need("volume_error_max_json"))))
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
+                     anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
+                     ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
+                     faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
+                     free, mass, viscosity, dt):
+    """The middle of one secondary-layer step (after ``mj_step1``), in one compiled call.
+
+    The anchors' motion, every element force, each soft body's pressure (body b's faces are rows
+    ``face_start[b]:face_start[b + 1]`` of ``faces``, its rest volume ``rest_volumes[b]``), the
+    anchors' forces onto their bodies' ``xfrc`` (none on the prescribed trunk, ``trunk_ids``) and
+    the soft points' step, no gravity. Shapes and units as for the kernels of ``sim.muscles`` and
+    ``sim.soft`` it calls, in the order the step has always called them.
+    """
+    count = anchor_body.shape[0]
+    anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel,
+                      count)
+    force[:, :] = 0.0
+    damp_jac[:, :, :] = 0.0
+    element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a,
+                   chan_r, force, count, damp_jac)
+    soft_pos, soft_vel, soft_force = node_pos[count:], node_vel[count:], force[count:]
+    for b in range(rest_volumes.shape[0]):
+        lo, hi = face_start[b], face_start[b + 1]
+        pressure_forces(soft_pos, faces[lo:hi], rest_volumes[b], kappa, soft_force, face_normals[lo:hi])
+    anchor_forces_to_bodies(node_pos, force, anchor_body, xipos, xfrc, count)
+    for t in trunk_ids:   # one way: nothing pushes the trunk
+        xfrc[t, :] = 0.0
+    soft_force_scratch[:, :] = soft_force + 0.0   # (-0.0 becomes 0.0, as the step always did)
+    integrate_vertices(soft_pos, soft_vel, soft_force_scratch, damp_jac, free, mass, viscosity, 0.0, dt, False)
 
 
 def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
@@ -310,7 +343,6 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     free = np.ones(G, dtype=np.bool_)
     mass = float(np.mean(np.concatenate(soft_mass)))   # equal masses per body differ little; see SOFT_MASS
     rest_volumes = [float(_volume(soft_rest_all, f)) for f in soft_faces_list]
-    face_normals = [np.zeros((len(f), 3)) for f in soft_faces_list]
     faces64 = [np.ascontiguousarray(f, dtype=np.int64) for f in soft_faces_list]
     rootid = mj.body_rootid.astype(np.int64)
 
@@ -324,33 +356,36 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     arm_pos = np.empty((len(times), len(arm_names), 3))
     arm_quat = np.empty((len(times), len(arm_names), 4))
     vol_err = {n: 0.0 for n, _, _ in soft_offset}
-    zeros_ext = np.zeros((G, 3))
     a_zero = np.zeros(4)
     r_one = np.ones(4)
 
+    # the trunk's bodies as index arrays: recording column -> mocap row, set in one assignment a step
+    rec_columns = np.array([rec_index[n] for n in names], dtype=np.int64)
+    mocap_rows = np.array([mocap_of[n] for n in names], dtype=np.int64)
+    trunk_ids = np.array([body_id[n] for n in names], dtype=np.int64)
+    positions = recording.body_positions[:, rec_columns]
+    quaternions = np.ascontiguousarray(recording.body_quaternions[:, rec_columns])
+    mocap_pos, mocap_quat, xfrc = d.mocap_pos, d.mocap_quat, d.xfrc_applied   # views, fetched once
+
     def set_trunk(k: int, frac: float) -> None:
-        for n in names:
-            i = rec_index[n]
-            p0, p1 = recording.body_positions[k, i], recording.body_positions[min(k + 1, len(times) - 1), i]
-            d.mocap_pos[mocap_of[n]] = (1 - frac) * p0 + frac * p1
-        quats = _slerp_frames(recording.body_quaternions, frac, k)
-        for n in names:
-            d.mocap_quat[mocap_of[n]] = quats[rec_index[n]]
+        nxt = min(k + 1, len(times) - 1)
+        mocap_pos[mocap_rows] = (1 - frac) * positions[k] + frac * positions[nxt]
+        mocap_quat[mocap_rows] = _slerp_frames(quaternions, frac, k)
+
+    face_start = np.cumsum([0] + [len(f) for f in faces64]).astype(np.int64)
+    all_faces = np.ascontiguousarray(np.concatenate(faces64))
+    all_normals = np.zeros((len(all_faces), 3))
+    volumes0 = np.array(rest_volumes)
+    scratch = np.zeros((G, 3))
+    # the kernel's arguments, collected once (MjData hands out a new view on every attribute access)
+    head = (d.xpos, d.xmat, d.cvel, d.subtree_com, rootid, d.xipos, xfrc, trunk_ids, a_body, a_local, node_pos,
+            node_vel, force, damp_jac, ei, ej, rest_len, kac, kpe, damp, channel, tension, a_zero, r_one,
+            all_faces, face_start, volumes0, SOFT_KAPPA, all_normals, scratch, free, mass, SOFT_DRAG_RATE * mass,
+            TIMESTEP)
 
     def step() -> None:
         mujoco.mj_step1(mj, d)
-        anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, rootid, a_body, a_local, node_pos, node_vel, A)
-        force[:] = 0.0
-        damp_jac[:] = 0.0
-        element_forces(node_pos, node_vel, ei, ej, rest_len, kac, kpe, damp, channel, tension, a_zero, r_one,
-                       force, A, damp_jac)
-        soft_pos, soft_vel, soft_force = node_pos[A:], node_vel[A:], force[A:]
-        for b, f in enumerate(faces64):
-            pressure_forces(soft_pos, f, rest_volumes[b], SOFT_KAPPA, soft_force, face_normals[b])
-        anchor_forces_to_bodies(node_pos, force, a_body, d.xipos, d.xfrc_applied, A)
-        d.xfrc_applied[[body_id[n] for n in names]] = 0.0   # one way: nothing pushes the trunk
-        integrate_vertices(soft_pos, soft_vel, soft_force + zeros_ext, damp_jac, free, mass,
-                           SOFT_DRAG_RATE * mass, 0.0, TIMESTEP, False)
+        secondary_forces(*head)
         mujoco.mj_step2(mj, d)
 
     set_trunk(0, 0.0)
