@@ -322,11 +322,103 @@ def main() -> None:
     ]
     lines += skin_lines(model, style)
     lines += apply_lines(model, style)
+    lines += process_lines(model, style)
     for name, value in lines:
         print(f"{name}: {value}")
     sys.stdout.flush()   # the figures so far, before the library's minutes
     for name, value in library_lines():
         print(f"{name}: {value}", flush=True)
+
+
+PROCESS_REPEATS = 3                 #: whole processes timed per figure (the median is printed)
+PROCESS_SECONDS = (10.0, 60.0)      #: recorded seconds of the two tidal simulate runs
+SIMULATE_WALL_RTF_TARGET = 35
+RUN_WALL_TARGET_S = 8
+STARTUP_TARGET_S = 1
+
+
+def _timed_process(args: list[str], folder: Path) -> float:
+    """Wall time [s] of one whole process (this one's CPU pinning inherited), which must succeed."""
+    import subprocess
+
+    started = time.perf_counter()
+    subprocess.run(args, check=True, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - started
+
+
+def process_lines(model, style) -> list[tuple[str, str]]:
+    """Whole commands timed from outside, on the bench's one core, each the median of 3 fresh runs.
+
+    simulate_wall_s_10, simulate_wall_s_60, simulate_wall_rtf
+        ``tidal simulate --style casual --seconds S`` into a new folder; ``simulate_wall_rtf`` is the
+        marginal cost of a simulated second, 50 / (wall(60) - wall(10)): start-up, the warm-up and
+        everything a run pays once cancel. Target 35.
+    simulate_fixed_s
+        What a run pays besides its simulated seconds: wall(10) minus (10 s + the casual warm-up)
+        at the marginal rate (imports, model build, kernels loaded from numba's cache, plots, files).
+    startup_import_s, startup_kernels_s
+        In a fresh process: importing the command line and the simulation; then loading every
+        simulation kernel from numba's cache (a first step of the torso). Target for both together: 1 s.
+    run_wall_s, run_stage_s_<stage>
+        ``tidal run --style casual`` (default length) into a new folder, first run, and each stage's
+        time from its run.log line. Target 8 s.
+    sims_per_process_overhead_s
+        In this process, a second torso build and ``simulate()`` of the same 10 s after a first (what
+        a library worker does per run): its wall time minus its stepping loop's (model build,
+        control signals, recording; no imports or compilation).
+    """
+    import re
+    import statistics
+    import tempfile
+
+    from sim.simulate import default_warmup
+
+    tidal = str(Path(sys.executable).parent / "tidal")
+    out: list[tuple[str, str]] = []
+    with tempfile.TemporaryDirectory(prefix="tidal-bench-process-") as tmp:
+        root = Path(tmp)
+        walls = {}
+        for seconds in PROCESS_SECONDS:
+            times = [_timed_process([tidal, "simulate", "--style", STYLE, "--seconds", f"{seconds:g}", "--out",
+                                     str(root / f"sim{seconds:g}-{k}"), "--quiet"], root)
+                     for k in range(PROCESS_REPEATS)]
+            walls[seconds] = statistics.median(times)
+            out.append((f"simulate_wall_s_{seconds:g}", fmt(walls[seconds])))
+        short, long = PROCESS_SECONDS
+        marginal = (walls[long] - walls[short]) / (long - short)
+        out.append(("simulate_wall_rtf", fmt(1.0 / marginal)))
+        out.append(("simulate_wall_rtf_target", str(SIMULATE_WALL_RTF_TARGET)))
+        out.append(("simulate_fixed_s", fmt(walls[short] - (short + default_warmup(style)) * marginal)))
+        probe = ("import time; t = time.perf_counter(); import pipeline.cli, sim.simulate; "
+                 "from pipeline.config import load_anatomy, load_style; from sim.anatomy import build_torso; "
+                 "a = time.perf_counter(); m = build_torso(load_anatomy()); s = sim.simulate.Simulator(m); "
+                 "st = s.initial_state(); import numpy as np; z = np.zeros((2, 4)); b = time.perf_counter(); "
+                 "s.step(st, z, z + 1, 0); s.run_steps(st, z, z + 1, 1, 2); s.lung_volume(st); "
+                 "c = time.perf_counter(); print(a - t, c - b)")
+        import subprocess
+
+        runs = [subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True,
+                               cwd=root).stdout.split() for _ in range(PROCESS_REPEATS)]
+        imports = statistics.median(float(r[0]) for r in runs)
+        kernels = statistics.median(float(r[1]) for r in runs)
+        out += [("startup_import_s", fmt(imports)), ("startup_kernels_s", fmt(kernels)),
+                ("startup_s", fmt(imports + kernels)), ("startup_s_target", str(STARTUP_TARGET_S))]
+        run_walls, stage_times = [], {}
+        for k in range(PROCESS_REPEATS):
+            folder = root / f"run-{k}"
+            run_walls.append(_timed_process([tidal, "run", "--style", STYLE, "--out", str(folder), "--quiet"], root))
+            for line in (folder / "run.log").read_text().splitlines():
+                found = re.match(r"(\w+): wrote .*\(([0-9.]+) s\)$", line)
+                if found:
+                    stage_times.setdefault(found.group(1), []).append(float(found.group(2)))
+        out += [("run_wall_s", fmt(statistics.median(run_walls))), ("run_wall_s_target", str(RUN_WALL_TARGET_S))]
+        out += [(f"run_stage_s_{name}", fmt(statistics.median(v))) for name, v in stage_times.items()]
+    simulate(build_torso(load_anatomy()), style, seconds=short, fps=RTF_FPS)
+    started = time.perf_counter()
+    again = simulate(build_torso(load_anatomy()), style, seconds=short, fps=RTF_FPS)
+    total = time.perf_counter() - started
+    out.append(("sims_per_process_overhead_s", fmt(total - again.timing["loop_wall_seconds"])))
+    return out
 
 
 def skin_lines(model, style) -> list[tuple[str, str]]:

@@ -92,7 +92,8 @@ def run_task(task: Task, *, force: bool = False, cache: bool = True, progress: b
         if missing:
             raise RuntimeError(f"stage {stage.name} did not write {', '.join(missing)}")
     if staging is None:   # the stage's wall time: the log is the one place timings go
-        log.info(f"wrote {written_list(task.folder, list(outputs))} ({time.perf_counter() - started:.2f} s)")
+        log.info(f"{stage.name}: wrote {written_list(task.folder, list(outputs))} "
+                 f"({time.perf_counter() - started:.2f} s)")
     if manifest is not None:
         manifest.record(stage.name, key, outputs)
     return TaskResult(task, True, outputs)
