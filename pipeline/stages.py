@@ -302,8 +302,11 @@ def _runtime_nodes(tree: ast.AST) -> Iterable[ast.AST]:
             pending.append(child)
 
 
-def _imported_names(path: Path, module: str) -> set[str]:
-    """Modules named by every import statement of the file (top level and inside functions)."""
+@functools.lru_cache(maxsize=None)
+def _imported_names(path: Path, module: str) -> frozenset[str]:
+    """Modules named by every import statement of the file (top level and inside functions).
+
+    Parsed once per process and module: the stages' closures share most of their modules."""
     is_package = path.name == "__init__.py"
     package = module if is_package else module.rpartition(".")[0]
     names: set[str] = set()
@@ -320,7 +323,7 @@ def _imported_names(path: Path, module: str) -> set[str]:
             names.add(base)
             # ``from package import submodule`` imports the submodule too
             names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
-    return {n for n in names if n.split(".")[0] in TIDAL_PACKAGES}
+    return frozenset(n for n in names if n.split(".")[0] in TIDAL_PACKAGES)
 
 
 @functools.lru_cache(maxsize=None)

@@ -294,15 +294,17 @@ class Simulator:
     def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
         """Steps ``first`` .. ``stop - 1`` (each ``mj_step1``, forces and soft step, ``mj_step2``).
 
-        One compiled loop (:func:`run_steps`) when MuJoCo's library could be loaded, else the same
-        calls from Python; the arithmetic, and so every result, is the same either way.
+        One compiled loop (:func:`run_steps`) when MuJoCo's library could be loaded and the bindings
+        give the model's and data's addresses, else the same calls from Python; the arithmetic, and so
+        every result, is the same either way.
 
         Returns
         -------
         int
             ``stop``, or the first step whose gut pressure is not finite (before its ``mj_step2``).
         """
-        if MUJOCO_STEPS is None:
+        model_address, data_address = getattr(self.mj, "_address", None), getattr(state.data, "_address", None)
+        if MUJOCO_STEPS is None or model_address is None or data_address is None:
             for n in range(first, stop):
                 mujoco.mj_step1(self.mj, state.data)
                 self.forces_and_soft_step(state, chan_a, chan_r, n)
@@ -312,7 +314,7 @@ class Simulator:
             return stop
         if self._args_state is not state:
             self._bind(state)
-        return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], self.mj._address, state.data._address, first, stop,
+        return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], model_address, data_address, first, stop,
                          *self._args_head, chan_a, chan_r, *self._args_tail)
 
     def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
