@@ -383,6 +383,17 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
             all_faces, face_start, volumes0, SOFT_KAPPA, all_normals, scratch, free, mass, SOFT_DRAG_RATE * mass,
             TIMESTEP)
 
+    def trunk_between(k: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The trunk's poses at the ``count`` steps from frame k toward k + 1, as set_trunk sets them
+        one at a time (the same arithmetic, for all the steps at once)."""
+        nxt = min(k + 1, len(times) - 1)
+        fractions = (np.arange(count) / count)[:, None, None]
+        poses = (1 - fractions) * positions[k][None] + fractions * positions[nxt][None]
+        a, b = quaternions[k], quaternions[nxt]
+        b = np.where((np.einsum("bi,bi->b", a, b) < 0)[:, None], -b, b)   # core.rotations.nlerp, batched
+        turns = (1 - fractions) * a[None] + fractions * b[None]
+        return poses, turns / np.linalg.norm(turns, axis=2, keepdims=True)
+
     def step() -> None:
         mujoco.mj_step1(mj, d)
         secondary_forces(*head)
@@ -407,8 +418,10 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         arm_pos[k] = d.xpos[arm_ids]
         arm_quat[k] = d.xquat[arm_ids]
         if k < len(frame_steps):
+            poses, turns = trunk_between(k, frame_steps[k])
             for s in range(frame_steps[k]):
-                set_trunk(k, s / frame_steps[k])
+                mocap_pos[mocap_rows] = poses[s]
+                mocap_quat[mocap_rows] = turns[s]
                 step()
     meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
     return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
