@@ -278,15 +278,35 @@ def file_digest(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def _module_file(name: str) -> Path | None:
-    """The source file of a tidal module or package (its ``__init__.py``), or None if there is none."""
+@functools.lru_cache(maxsize=None)
+def _package_folder(top: str) -> Path | None:
+    """The folder of a top-level tidal package, found without importing it."""
     try:
-        spec = importlib.util.find_spec(name)
+        spec = importlib.util.find_spec(top)   # a top-level name: searched for, not imported
     except (ImportError, ValueError):
         return None
-    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+    if spec is None or not spec.origin or not spec.origin.endswith("__init__.py"):
         return None
-    return Path(spec.origin)
+    return Path(spec.origin).parent
+
+
+def _module_file(name: str) -> Path | None:
+    """The source file of a tidal module or package (its ``__init__.py``), or None if there is none.
+
+    Found in the package folders, so nothing is imported: a cached rerun's keys cost no imports.
+    """
+    parts = name.split(".")
+    if parts[0] not in TIDAL_PACKAGES or not all(p.isidentifier() for p in parts):
+        return None
+    folder = _package_folder(parts[0])
+    if folder is None:
+        return None
+    base = folder.joinpath(*parts[1:])
+    if len(parts) == 1 or (base / "__init__.py").is_file():
+        init = base / "__init__.py"
+        return init if init.is_file() else None
+    module = base.with_name(base.name + ".py")
+    return module if module.is_file() else None
 
 
 def _runtime_nodes(tree: ast.AST) -> Iterable[ast.AST]:
