@@ -369,6 +369,7 @@ def process_lines(model, style) -> list[tuple[str, str]]:
     """
     import re
     import statistics
+    import subprocess
     import tempfile
 
     from sim.simulate import default_warmup
@@ -395,8 +396,6 @@ def process_lines(model, style) -> list[tuple[str, str]]:
                  "st = s.initial_state(); import numpy as np; z = np.zeros((2, 4)); b = time.perf_counter(); "
                  "s.step(st, z, z + 1, 0); s.run_steps(st, z, z + 1, 1, 2); s.lung_volume(st); "
                  "c = time.perf_counter(); print(a - t, c - b)")
-        import subprocess
-
         runs = [subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True,
                                cwd=root).stdout.split() for _ in range(PROCESS_REPEATS)]
         imports = statistics.median(float(r[0]) for r in runs)

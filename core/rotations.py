@@ -23,23 +23,24 @@ def rotation_angle_about(q: np.ndarray, axes: np.ndarray) -> np.ndarray:
     return angle * (np.einsum("ij,ij->i", q[:, 1:], axes) / np.maximum(s, 1e-15))
 
 
-def nlerp(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
+def nlerp(a: np.ndarray, b: np.ndarray, fraction) -> np.ndarray:
     """Normalised linear blend from ``a`` to ``b`` along the shorter arc (accurate for small steps).
 
     Parameters
     ----------
-    a, b : (N, 4) float64
-        Unit quaternions (w, x, y, z).
-    fraction : float
-        0 gives ``a``, 1 gives ``b`` (or ``-b``, the same rotation).
+    a, b : (..., 4) float64
+        Unit quaternions (w, x, y, z), of one shape.
+    fraction : float or ndarray
+        0 gives ``a``, 1 gives ``b`` (or ``-b``, the same rotation); an array broadcasts against the
+        quaternions' leading axes (shape (S, 1, ..., 1) gives S blends of every pair).
 
     Returns
     -------
-    (N, 4) float64 unit quaternions
+    (..., 4) float64 unit quaternions (with the fractions' leading axes)
     """
-    b = np.where((np.einsum("bi,bi->b", a, b) < 0)[:, None], -b, b)
+    b = np.where((np.einsum("...i,...i->...", a, b) < 0)[..., None], -b, b)
     out = (1 - fraction) * a + fraction * b
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -131,3 +131,27 @@ def shape_normal_offsets(weights: np.ndarray, normal_offsets: np.ndarray) -> np.
     solution, *_ = np.linalg.lstsq(weights, np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1),
                                    rcond=None)
     return solution.reshape(weights.shape[1], vertices, 3)
+
+
+def clip_ranges(clips, frame_count: int) -> list[tuple[int, int]]:
+    """(first_frame, frame_count) of each clip of a library clip, checked to lie within its frames.
+
+    Parameters
+    ----------
+    clips : list of dict
+        ``name``, ``first_frame`` and ``frame_count`` each (``library_clip.meta["clips"]``).
+    frame_count : int
+        The library clip's frames.
+
+    Raises
+    ------
+    InputError
+        Field ``library clip <name>``: a range outside the frames, or empty.
+    """
+    ranges = []
+    for clip in clips:
+        first, count = int(clip["first_frame"]), int(clip["frame_count"])
+        if first < 0 or count < 1 or first + count > frame_count:
+            raise InputError(f"library clip {clip['name']}", f"lie within the {frame_count} frames", (first, count))
+        ranges.append((first, count))
+    return ranges

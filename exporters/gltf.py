@@ -22,7 +22,7 @@ import pygltflib
 
 from core import validate as val
 from core.errors import InputError
-from exporters.common import check_clip, shape_normal_offsets
+from exporters.common import check_clip, clip_ranges, shape_normal_offsets
 
 GENERATOR = "tidal"
 ANIMATION_NAME = "breath"
@@ -228,10 +228,7 @@ def write_library_gltf(library_clip: Any, clips: list[dict], path: str | Path) -
     c = check_clip(library_clip)
     builder = _morph_builder(c)
     animations, listed = [], []
-    for index, clip in enumerate(clips):
-        first, count = int(clip["first_frame"]), int(clip["frame_count"])
-        if first < 0 or count < 1 or first + count > c.frame_count:
-            raise InputError(f"library clip {clip['name']}", f"lie within the {c.frame_count} frames", (first, count))
+    for index, (clip, (first, count)) in enumerate(zip(clips, clip_ranges(clips, c.frame_count))):
         animations.append(_weights_animation(builder, str(clip["name"]), c.weights[first:first + count],
                                              float(clip["fps"])))
         listed.append({"name": str(clip["name"]), "style": str(clip["style"]), "fps": float(clip["fps"]),

@@ -36,7 +36,7 @@ from core import validate as val
 from core.errors import InputError
 from core.geometry import unit_vectors
 from exporters import POINT_CACHE_FILE, USD_BINARY_FILE, USD_FILE
-from exporters.common import CheckedClip, check_clip, shape_normal_offsets
+from exporters.common import CheckedClip, check_clip, clip_ranges, shape_normal_offsets
 
 #: Stage units accepted by the writers, and how many of them make a metre.
 UNITS_PER_METRE = {"m": 1.0, "cm": 100.0}
@@ -337,13 +337,8 @@ def write_library_usd(library_clip, clips: list[dict], path, *, units: str = "m"
     checked = check_clip(library_clip)
     target = _output_file(path, "library.usda")
     rate = float(checked.fps)
-    ends = []
-    for clip in clips:
-        first, count = int(clip["first_frame"]), int(clip["frame_count"])
-        if first < 0 or count < 1 or first + count > checked.frame_count:
-            raise InputError(f"library clip {clip['name']}", f"lie within the {checked.frame_count} frames",
-                             (first, count))
-        ends.append(count * rate / float(clip["fps"]))
+    ranges = clip_ranges(clips, checked.frame_count)
+    ends = [count * rate / float(clip["fps"]) for clip, (_, count) in zip(clips, ranges)]
     stage = _new_stage(scale)
     stage.SetTimeCodesPerSecond(rate)
     stage.SetFramesPerSecond(rate)
@@ -357,8 +352,7 @@ def write_library_usd(library_clip, clips: list[dict], path, *, units: str = "m"
     root = stage.GetDefaultPrim()
     variants = root.GetVariantSets().AddVariantSet(VARIANT_SET)
     weights32 = checked.weights.astype(np.float32)
-    for clip, end in zip(clips, ends):
-        first, count = int(clip["first_frame"]), int(clip["frame_count"])
+    for clip, (first, count), end in zip(clips, ranges, ends):
         variants.AddVariant(clip["name"])
         variants.SetVariantSelection(clip["name"])
         with variants.GetVariantEditContext():

@@ -286,6 +286,7 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
     lo, hi = _bounds(offsets_texture, layout)
     positions = np.asarray(clip.rest_points)[None] + np.asarray(clip.offsets)
     name = str((clip.meta.get("style") or {}).get("name", "breath")) if isinstance(clip.meta, Mapping) else "breath"
+    ranges = _clip_ranges(clip, layout)
     return {
         "Name": name,
         "Frame Count": layout.frame_count,
@@ -297,7 +298,7 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
         "format": VAT_FORMAT,
         "space": space,
         "rest": REST_POSE,
-        "loop": not _clip_ranges(clip, layout),   # a library's texture is several loops
+        "loop": not ranges,   # a library's texture is several loops
         "fps": float(clip.fps),
         "period_s": float(clip.period_s),
         "units": "m",
@@ -315,7 +316,7 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
         },
         "position_bounds_m": {"min": np.round(positions.min(axis=(0, 1)), 9).tolist(),
                               "max": np.round(positions.max(axis=(0, 1)), 9).tolist()},
-        **_clip_ranges(clip, layout),
+        **ranges,
     }
 
 

@@ -41,6 +41,7 @@ from typing import Any, Mapping, Sequence
 from core.errors import InputError
 
 from . import config as cfg_io
+from .outputs import replace_text
 from .stages import (
     CLIP_FILE,
     LIBRARY_BASIS_FILE,
@@ -627,16 +628,8 @@ def write_index(outcome: LibraryOutcome, root: str | Path) -> dict:
     library = _library_section(outcome, root)
     if library is not None:
         data["library"] = library
-    _write_text(root / INDEX_FILE, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    replace_text(root / INDEX_FILE, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
     return data
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write via a temporary sibling and a rename: a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def contraction_level(style) -> float:
@@ -680,7 +673,7 @@ def write_breath_space(cells: Sequence[tuple[float, float, float | None]], root:
                                       "1 - (r_mean - r_amplitude)",
             "tidal_volume_l_rows": "one row per contraction level, one column per period; null: a failed run"}
     json_path = root / BREATH_SPACE_DATA_FILE
-    _write_text(json_path, json.dumps(data, indent=2) + "\n")
+    replace_text(json_path, json.dumps(data, indent=2) + "\n")
     points = {}
     for name in MAP_STYLES:
         style = cfg_io.load_style(name)
@@ -837,5 +830,5 @@ td, th {{ border: 1px solid #ccc; padding: 0.2em 0.5em; }}
 </body></html>
 """
     path = root / SHEET_FILE
-    _write_text(path, page)
+    replace_text(path, page)
     return path

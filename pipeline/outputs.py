@@ -146,6 +146,17 @@ class OutputDir:
         self._created.clear()
 
 
+def replace_text(path: str | Path, text: str) -> Path:
+    """Write a UTF-8 text file through a hidden temporary sibling (``.<name>.tmp``) and a rename, so a
+    reader never sees half of it; :func:`sweep_stale` removes what a killed writer left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
 def sweep_stale(root: str | Path) -> list[Path]:
     """Remove what killed writers left under ``root``: staging folders (``.tidal-staging-*``) and
     hidden temporary files (``.<name>.tmp``), which a process killed with SIGKILL cannot clean up.

@@ -21,7 +21,6 @@ import hashlib
 import importlib
 import importlib.util
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -429,8 +428,7 @@ class Manifest:
         self.save()
 
     def save(self) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        text = json.dumps({"format": MANIFEST_FORMAT, "stages": self.stages}, sort_keys=True, indent=2) + "\n"
-        tmp = self.folder / f".{MANIFEST_FILE}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, self.folder / MANIFEST_FILE)
+        from .outputs import replace_text
+
+        replace_text(self.folder / MANIFEST_FILE,
+                     json.dumps({"format": MANIFEST_FORMAT, "stages": self.stages}, sort_keys=True, indent=2) + "\n")

@@ -389,10 +389,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         nxt = min(k + 1, len(times) - 1)
         fractions = (np.arange(count) / count)[:, None, None]
         poses = (1 - fractions) * positions[k][None] + fractions * positions[nxt][None]
-        a, b = quaternions[k], quaternions[nxt]
-        b = np.where((np.einsum("bi,bi->b", a, b) < 0)[:, None], -b, b)   # core.rotations.nlerp, batched
-        turns = (1 - fractions) * a[None] + fractions * b[None]
-        return poses, turns / np.linalg.norm(turns, axis=2, keepdims=True)
+        return poses, nlerp(quaternions[k], quaternions[nxt], fractions)
 
     def step() -> None:
         mujoco.mj_step1(mj, d)

@@ -3,7 +3,7 @@
 Each clip's offsets are from its own rest shape (its end of exhale), and those differ between
 styles (a forced exhale ends lower than a calm breath). A shared basis needs one bind shape: the
 library's rest is its first clip's rest shape, and every clip is re-expressed against it
-(:func:`rebased`): offsets ``clip.rest_points + clip.offsets - rest_points``, so a clip's frame 0
+(``_rebased``): offsets ``clip.rest_points + clip.offsets - rest_points``, so a clip's frame 0
 is no longer zero but its own end of exhale. The frames of every clip are stacked and one uncentred
 PCA (``skinning.basis.pca_basis``) keeps the fewest components whose largest per-vertex error over
 every frame of every clip is within the bound (0.1 mm by default: every clip is then within it),
@@ -99,34 +99,14 @@ def _same_mesh(clip: BreathClip, first: BreathClip, name: str, first_name: str) 
                          f"{clip.rest_points.shape[0]} vertices")
 
 
-def rebased(clip: BreathClip, rest: BreathClip) -> BreathClip:
-    """``clip`` with offsets, normal offsets and tangent offsets from ``rest``'s rest shape.
-
-    Parameters
-    ----------
-    clip : BreathClip
-    rest : BreathClip
-        Of the same mesh; its rest points, normals and tangent frames become the clip's.
-
-    Returns
-    -------
-    BreathClip
-        Its basis and weights are the old ones with one more shape, the rest-shape difference at
-        weight 1 on every frame, so weights @ basis still rebuilds its offsets.
-    """
+def _rebased(clip: BreathClip, rest: BreathClip) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``clip``'s offsets, normal offsets and tangent offsets (F, V, 3) each, from ``rest``'s rest
+    shape, normals and tangent frames (a clip of the same mesh)."""
     shift = np.asarray(clip.rest_points) - np.asarray(rest.rest_points)
     offsets = np.asarray(clip.offsets) + shift[None]
     normals = np.asarray(clip.rest_normals)[None] + np.asarray(clip.normal_offsets)
-    basis = np.concatenate([np.asarray(clip.basis), shift[None]])
-    weights = np.concatenate([np.asarray(clip.weights), np.ones((clip.frame_count, 1))], axis=1)
-    return BreathClip(rest_points=np.asarray(rest.rest_points), faces=clip.faces, uv=clip.uv,
-                      rest_normals=np.asarray(rest.rest_normals), offsets=offsets,
-                      normal_offsets=normals - np.asarray(rest.rest_normals)[None],
-                      tangent_frames=np.asarray(rest.tangent_frames),
-                      tangent_offsets=to_tangent_space(offsets, np.asarray(rest.tangent_frames)),
-                      basis=basis, weights=weights, basis_max_error_m=clip.basis_max_error_m,
-                      lung_volume_l=clip.lung_volume_l, fps=clip.fps, period_s=clip.period_s,
-                      loop_seam_mm=clip.loop_seam_mm, meta=dict(clip.meta))
+    return (offsets, normals - np.asarray(rest.rest_normals)[None],
+            to_tangent_space(offsets, np.asarray(rest.tangent_frames)))
 
 
 def shared_basis(clips: Sequence[BreathClip], names: Sequence[str], *, fps: float,
@@ -165,10 +145,10 @@ def shared_basis(clips: Sequence[BreathClip], names: Sequence[str], *, fps: floa
     first = clips[0]
     for clip, name in zip(clips[1:], names[1:]):
         _same_mesh(clip, first, name, names[0])
-    moved = [rebased(clip, first) for clip in clips]
-    counts = np.array([c.frame_count for c in moved], dtype=np.int64)
+    moved = [_rebased(clip, first) for clip in clips]
+    counts = np.array([c.frame_count for c in clips], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    offsets = np.concatenate([c.offsets for c in moved])
+    offsets = np.concatenate([m[0] for m in moved])
     basis, weights, _ = pca_basis(offsets, max_error_m=max_error_m)
     components = int(basis.shape[0])
     shapes, weights = as_blend_shapes(basis, weights)
@@ -187,11 +167,10 @@ def shared_basis(clips: Sequence[BreathClip], names: Sequence[str], *, fps: floa
                     "period_s": float(p)} for n, s, c, f, p in zip(names, starts, counts, shared.fps, shared.period_s)]
     library_clip = BreathClip(
         rest_points=shared.rest_points, faces=first.faces, uv=first.uv, rest_normals=shared.rest_normals,
-        offsets=offsets, normal_offsets=np.concatenate([c.normal_offsets for c in moved]),
-        tangent_frames=np.asarray(first.tangent_frames), tangent_offsets=np.concatenate([c.tangent_offsets
-                                                                                          for c in moved]),
+        offsets=offsets, normal_offsets=np.concatenate([m[1] for m in moved]),
+        tangent_frames=np.asarray(first.tangent_frames), tangent_offsets=np.concatenate([m[2] for m in moved]),
         basis=shapes, weights=weights, basis_max_error_m=float(errors.max()),
-        lung_volume_l=np.concatenate([np.asarray(c.lung_volume_l) for c in moved]), fps=float(fps),
+        lung_volume_l=np.concatenate([np.asarray(c.lung_volume_l) for c in clips]), fps=float(fps),
         period_s=float(offsets.shape[0] / fps), loop_seam_mm=max(float(c.loop_seam_mm) for c in clips),
         meta={"style": {"name": "library"}, "clips": clip_ranges, "rest_clip": names[0],
               "basis_components": components, "skin_config": first.meta.get("skin_config")})
