@@ -45,11 +45,11 @@ import numpy as np
 from core import validate as val
 from core.errors import InputError
 from core.geometry import unit_vectors
+from core.limits import MAX_TEXTURE_SIZE  # texels a side: the largest texture every target engine loads
 from exporters import VAT_FILES
 from exporters.common import check_clip
 
 VAT_FORMAT = "tidal.vat/1"
-MAX_TEXTURE_SIZE = 8192            #: texels a side: the largest texture every target engine loads
 DEFAULT_MAX_WIDTH = 4096           #: texels; a power of two that leaves room for 2 rows per frame
 SPACES = ("object", "tangent")
 ORIGINS = ("bottom-left", "top-left")

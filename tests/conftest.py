@@ -13,10 +13,21 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 from skinning.clip import BreathClip
 from skinning.fat import grid_faces, grid_uv, with_seam
 from skinning.offsets import tangent_frames, to_tangent_space
+
+# Hypothesis profiles for the bad-input suite (tests marked ``fuzz``). "ci", the default, runs a
+# bounded, derandomized number of examples so make test is quick and repeatable; "fuzz" (make fuzz)
+# runs FUZZ_EXAMPLES per test with fresh random seeds. No example database is written.
+FUZZ_EXAMPLES = int(os.environ.get("TIDAL_FUZZ_EXAMPLES", "400"))
+settings.register_profile("ci", max_examples=25, derandomize=True, database=None, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile("fuzz", max_examples=FUZZ_EXAMPLES, database=None, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def make_tiny_clip(rows: int = 5, columns: int = 8, frames: int = 12, fps: float = 30.0) -> BreathClip:
