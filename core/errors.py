@@ -1,7 +1,9 @@
-"""The one user-input error.
+"""The user-input error and the environment error.
 
 A value the user gave (a config file or value, a command-line flag, an input file) that breaks a
 rule raises :class:`InputError`; the command line prints it as one line and exits with status 2.
+A machine that cannot do what was asked (a full disk, a folder another tidal command is writing)
+raises :class:`EnvironmentProblem` (status 4); the command line maps ``OSError`` there too.
 Misuse of the library by code (a wrong array shape passed by a caller, an unknown option name in
 a function call) raises the ordinary ``ValueError`` or ``TypeError`` instead, so a bug never reads
 as the user's fault.
@@ -35,6 +37,14 @@ class InputError(Exception):
     def renamed(self, field: str) -> "InputError":
         """The same error about ``field`` (e.g. the flag that carried the value)."""
         return InputError(field, self.rule, self.value)
+
+
+class EnvironmentProblem(InputError):
+    """The machine, not the request, is at fault: a full disk, no permission, a busy folder.
+
+    The same one-line form as :class:`InputError` (``<field> must <rule>, got <value>``); the
+    command line exits with status 4 instead of 2.
+    """
 
 
 def invalid(field: str, rule: str, value: Any) -> ValueError:

@@ -8,30 +8,40 @@ configs, then a plan of stages (``pipeline.plans``) that an executor runs (``pip
 
 Exit status: 0 on success; 2 on bad input (a flag, a config file, a config value, an input file,
 an output folder) with one line ``tidal: error: <field> must <rule>, got <value>`` on stderr and
-no files written; 3 when a simulation diverges, again with one line and no files; 130 when
-interrupted. Input is checked before any stage runs, so mistakes are reported at once.
+no files written; 3 when a simulation diverges, again with one line and no files; 4 when the
+machine refuses (disk full, no permission, a folder another tidal command is writing); 130 when
+interrupted, 143 on SIGTERM. Input is checked before any stage runs, so mistakes are reported at
+once, and a command that fails late puts back every file it had published (``pipeline.outputs``);
+1 and a traceback are left for tidal's own bugs.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import errno
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import NoReturn, Sequence
 
 from core import validate as val
-from core.errors import InputError
+from core.errors import EnvironmentProblem, InputError
 
 from . import config
 from .logs import console
+from .outputs import journal
 from .tables import format_table
 
 PROG = "tidal"
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2  #: the status argparse and most Unix tools give a usage error
 EXIT_DIVERGED = 3
+EXIT_ENVIRONMENT = 4  #: the machine refused: disk full, no permission, a folder another command is writing
 EXIT_INTERRUPTED = 130  #: 128 + SIGINT, as shells report it
+EXIT_TERMINATED = 143  #: 128 + SIGTERM
 
 DEFAULT_STYLE = "casual"
 DEFAULT_SECONDS = 30.0  #: simulated time of a style run [s]
@@ -78,9 +88,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_BAD_INPUT, str(err))
     except SystemExit as done:  # --help prints and exits through argparse
         return done.code if isinstance(done.code, int) else EXIT_OK
+    previous_sigterm = _terminate_on_sigterm()
     try:
-        with console(sys.stdout, quiet=bool(getattr(args, "quiet", False))):
+        # One journal per command: a command that fails after some of its stages have published
+        # puts every file back as it found it. A library is made to resume instead: its runs stay.
+        whole = journal() if args.handler is not _cmd_library else contextlib.nullcontext()
+        with console(sys.stdout, quiet=bool(getattr(args, "quiet", False))), whole:
             return args.handler(args)
+    except EnvironmentProblem as err:
+        return _fail(EXIT_ENVIRONMENT, str(err))
     except InputError as err:
         flag = FLAG_OF_FIELD.get(err.field)
         return _fail(EXIT_BAD_INPUT, str(err.renamed(flag) if flag else err))
@@ -89,8 +105,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not message.startswith("simulation diverged"):  # say when and where, once
             message = f"simulation diverged at t = {err.time_s:.3f} s in {err.group}: {message}"
         return _fail(EXIT_DIVERGED, message)
+    except Terminated:
+        return _fail(EXIT_TERMINATED, "terminated (SIGTERM)")
     except KeyboardInterrupt:
         return _fail(EXIT_INTERRUPTED, "interrupted")
+    except OSError as err:   # the disk or the file system, not tidal: full, read-only, no permission
+        return _fail(EXIT_ENVIRONMENT, _environment_message(err))
+    except MemoryError:
+        return _fail(EXIT_ENVIRONMENT, "memory must suffice for the request (the machine ran out), got "
+                                       "a MemoryError")
+    finally:
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so every ``with`` block cleans up as for Ctrl-C."""
+
+
+def _terminate_on_sigterm():
+    """Turn SIGTERM into :class:`Terminated` while a command runs (main thread only); the old handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _environment_message(err: OSError) -> str:
+    """One line for an OSError: what the machine refused, on which path."""
+    where = err.filename if err.filename is not None else "a file"
+    reason = err.strerror or str(err)
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk must have room for {where} ({reason})"
+    if err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"{where} must be writable by this user ({reason})"
+    return f"{where} must be accessible ({reason})"
 
 
 def _fail(status: int, message: str) -> int:
@@ -157,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="offsets in the rest (object) frame or each vertex's tangent frame")
     export.add_argument("--vat-max-width", type=int, default=4096, metavar="N",
                         help="widest vertex texture (texels); rows wrap beyond it (default 4096, at most 8192)")
+    export.add_argument("--force", action="store_true",
+                        help="replace exported files even when they changed since tidal wrote them")
     export.add_argument("--quiet", action="store_true", help="print nothing on success")
     export.set_defaults(handler=_cmd_export)
 
@@ -336,7 +390,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
                             units=args.units, usd_binary=args.usd_binary, vat_space=args.vat_space,
                             vat_max_width=args.vat_max_width)
     out = Path(args.out) if args.out else Path(args.clip).parent
-    LocalExecutor(cache=False).run([task("export", out, RunConfig(export=options), {CLIP_FILE: args.clip})])
+    LocalExecutor(cache=False, force=args.force).run([task("export", out, RunConfig(export=options),
+                                                           {CLIP_FILE: args.clip})])
     return EXIT_OK
 
 
@@ -380,8 +435,9 @@ def _cmd_apply(args: argparse.Namespace) -> int:
     cfg = RunConfig(anatomy=config.load_anatomy(), seconds=DEFAULT_SECONDS, fps=DEFAULT_FPS,
                     skin=config.load_skin_config(), apply=dataclasses.replace(options, breath=levels))
     plan = apply_plan(out, cfg, files, breaths, out / "breath")
-    out.mkdir(parents=True, exist_ok=True)
-    with run_log(out / RUN_LOG_FILE):
+    from .outputs import folder_lock, make_folder
+
+    with folder_lock(make_folder(out)), run_log(out / RUN_LOG_FILE):
         LocalExecutor(force=args.force, progress=not args.quiet).run(plan)
     return EXIT_OK
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from .logs import stage_logger
-from .outputs import OutputDir
-from .stages import Manifest, Task
+from .outputs import OutputDir, folder_lock, make_folder
+from .stages import Manifest, Task, check_unchanged, export_manifest_files
 from .steps import written_list
 
 
@@ -70,6 +70,12 @@ def run_task(task: Task, *, force: bool = False, cache: bool = True, progress: b
     RuntimeError
         The step did not write a file its stage declares.
     """
+    with folder_lock(make_folder(task.folder)):
+        return _run_task_locked(task, force=force, cache=cache, progress=progress, staging=staging)
+
+
+def _run_task_locked(task: Task, *, force: bool, cache: bool, progress: bool,
+                     staging: OutputDir | None) -> TaskResult:
     stage, log = task.stage, stage_logger(task.stage.name)
     inputs = dict(task.inputs)
     if staging is not None:   # inputs an earlier task of the same batch has staged
@@ -82,8 +88,12 @@ def run_task(task: Task, *, force: bool = False, cache: bool = True, progress: b
         if not force and manifest.is_current(stage.name, key):
             log.info(f"{stage.name}: up to date (skipped)")
             return TaskResult(task, False, ())
-        manifest.forget(stage.name)
     outputs = task.outputs
+    if not force:   # an output someone edited since tidal wrote it is theirs: refuse, before any work
+        check_unchanged(task.folder, outputs, {**(manifest.recorded() if manifest is not None else {}),
+                                               **export_manifest_files(task.folder)})
+    if manifest is not None:
+        manifest.forget(stage.name)
     started = time.perf_counter()
     with (contextlib.nullcontext(staging) if staging is not None
           else OutputDir(task.folder, publish_first=stage.publish_first)) as out, one_blas_thread():
@@ -124,7 +134,7 @@ class LocalExecutor:
         if len(folders) != 1:
             raise ValueError(f"together=True needs every task in one folder, got {len(folders)}")
         folder = folders.pop()
-        with OutputDir(folder) as out:
+        with folder_lock(make_folder(folder)), OutputDir(folder) as out:
             results = [run_task(t, cache=False, progress=self.progress, staging=out) for t in plan]
         stage_logger(plan[-1].stage.name).info(
             f"wrote {written_list(folder, [p.relative_to(folder).as_posix() for p in out.written])}")
@@ -140,7 +150,7 @@ def _run_on_worker(task: Task, force: bool, cache: bool, *dependencies: TaskResu
     from .logs import run_log
     from .stages import RUN_LOG_FILE
 
-    task.folder.mkdir(parents=True, exist_ok=True)
+    make_folder(task.folder)
     with run_log(task.folder / RUN_LOG_FILE):
         return run_task(task, force=force, cache=cache)
 

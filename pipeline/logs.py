@@ -37,8 +37,21 @@ def run_log(path: str | Path) -> Iterator[None]:
     """Append the tidal log records emitted in this context to the UTF-8 text file ``path``.
 
     Records emitted by other threads (or tasks with their own context) while this is open are not
-    written here.
+    written here. The file's old content is noted in the command's journal (a failed command leaves
+    the log as it found it), and a link in its place is refused rather than appended through.
+
+    Raises
+    ------
+    core.errors.InputError
+        Field ``out``: ``path`` is a symbolic link or a folder.
     """
+    from .outputs import check_inside, current_journal
+
+    path = Path(path)
+    check_inside(path.parent, path)
+    entry = current_journal()
+    if entry is not None:
+        entry.keep(path, copy=True)   # appended to in place: a copy, not a link, keeps the old text
     owner = object()
     handler = logging.FileHandler(path, mode="a", encoding="utf-8")
     handler.setFormatter(logging.Formatter(FORMAT))

@@ -1,31 +1,269 @@
-"""All-or-nothing output folders: a command's files appear together, or not at all.
+"""All-or-nothing output: a command's files appear together, or not at all.
 
-A command writes into a hidden staging folder inside its output folder. Only when the command
-finishes without an exception are the staged files renamed into place; a rename within one file
-system is atomic, so a reader never sees a half-written file under its final name. On any
-exception (bad input found late, a diverged simulation, Ctrl-C) the staging folder is deleted,
-and so is the output folder itself if this command created it and it is still empty.
+A task writes into a hidden staging folder inside its output folder. Only when it finishes without
+an exception are the staged files renamed into place; a rename within one file system is atomic,
+so a reader never sees a half-written file under its final name. On any exception (bad input found
+late, a diverged simulation, Ctrl-C, SIGTERM) the staging folder is deleted.
+
+A whole command is one :class:`Journal`: every file it publishes, every text it replaces and every
+folder it creates is noted first (a replaced file's old bytes are kept as a hard link in a hidden
+folder beside it), so when the command fails half-way, after some of its stages have published,
+the journal puts back exactly what was there before. A process killed with SIGKILL cannot undo
+anything; what it leaves is hidden (``.tidal-staging-*``, ``.<name>.tmp``), and the next command
+into the folder removes it (:func:`sweep_stale`, under the folder's lock).
+
+Writing never follows a symbolic link inside an output folder (a link there is refused in one
+line), and a folder is written by one tidal command at a time (:func:`folder_lock`).
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import errno
 import json
 import math
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
-from core.errors import InputError
+from core.errors import EnvironmentProblem, InputError
 
 STAGING_PREFIX = ".tidal-staging-"  #: hidden, so a half-finished run is not mistaken for output
+JOURNAL_PREFIX = STAGING_PREFIX + "journal-"  #: the old bytes a command replaced, until it ends
+
+
+# --------------------------------------------------------------------------------------------
+# The journal of a command
+
+
+class Journal:
+    """What one command changed on disk, so that a failure can undo all of it.
+
+    Call :meth:`keep` before creating or replacing a file and :meth:`created` after making a
+    folder; :func:`journal` opens one for a block of code and undoes it when the block raises.
+    """
+
+    def __init__(self) -> None:
+        self._entries: list[tuple[Path, Path | None]] = []   # (target, its old bytes or None: it was new)
+        self._seen: set[Path] = set()
+        self._folders: list[Path] = []                         # folders this command created, in order
+        self._backups: dict[Path, Path] = {}                   # folder -> its hidden backup folder
+
+    def keep(self, target: Path, *, copy: bool = False) -> None:
+        """Remember ``target``'s current bytes (or that it does not exist), once per path.
+
+        A hard link keeps the old file without copying it (the new file is renamed over the name,
+        so the old inode survives under the link); ``copy`` copies instead, for a file that is
+        about to be appended to in place (run.log).
+        """
+        target = Path(os.path.abspath(target))
+        if target in self._seen:
+            return
+        self._seen.add(target)
+        if not os.path.lexists(target):
+            self._entries.append((target, None))
+            return
+        backup = self._backup_folder(target.parent) / str(len(self._entries))
+        if copy:
+            shutil.copy2(target, backup)
+        else:
+            try:
+                os.link(target, backup, follow_symlinks=False)
+            except OSError:   # a file system without hard links
+                shutil.copy2(target, backup)
+        self._entries.append((target, backup))
+
+    def created(self, folder: Path) -> None:
+        """Note a folder this command made (removed again by :meth:`undo` when it is left empty)."""
+        self._folders.append(Path(os.path.abspath(folder)))
+
+    def _backup_folder(self, folder: Path) -> Path:
+        if folder not in self._backups:
+            self._backups[folder] = Path(tempfile.mkdtemp(prefix=JOURNAL_PREFIX, dir=folder))
+        return self._backups[folder]
+
+    def undo(self) -> None:
+        """Put every noted file back as it was and remove the folders the command made."""
+        for target, backup in reversed(self._entries):
+            with contextlib.suppress(OSError):
+                if backup is None:
+                    if target.is_dir() and not target.is_symlink():
+                        continue
+                    target.unlink(missing_ok=True)
+                else:
+                    os.replace(backup, target)
+        self._drop_backups()
+        for folder in reversed(self._folders):
+            with contextlib.suppress(OSError):
+                folder.rmdir()   # only succeeds while empty: never deletes anything else
+        self._entries.clear()
+        self._seen.clear()
+        self._folders.clear()
+
+    def commit(self) -> None:
+        """The command succeeded: forget the old bytes."""
+        self._drop_backups()
+        self._entries.clear()
+        self._seen.clear()
+        self._folders.clear()
+
+    def _drop_backups(self) -> None:
+        for backup in self._backups.values():
+            shutil.rmtree(backup, ignore_errors=True)
+        self._backups.clear()
+
+
+_journal: contextvars.ContextVar[Journal | None] = contextvars.ContextVar("tidal_journal", default=None)
+
+
+def current_journal() -> Journal | None:
+    """The journal of the command running in this context, if any."""
+    return _journal.get()
+
+
+@contextlib.contextmanager
+def journal() -> Iterator[Journal]:
+    """Run a block as one all-or-nothing command: on any exception (KeyboardInterrupt and SIGTERM
+    included) everything the block published is undone before the exception goes on."""
+    entry = Journal()
+    token = _journal.set(entry)
+    try:
+        yield entry
+    except BaseException:
+        entry.undo()
+        raise
+    else:
+        entry.commit()
+    finally:
+        _journal.reset(token)
+
+
+def _keep(target: Path, *, copy: bool = False) -> None:
+    entry = _journal.get()
+    if entry is not None:
+        entry.keep(target, copy=copy)
+
+
+# --------------------------------------------------------------------------------------------
+# Folders: creating them, links inside them, their lock
+
+
+def make_folder(folder: str | Path, field: str = "out") -> Path:
+    """Create ``folder`` and its missing parents (noted in the command's journal).
+
+    Raises
+    ------
+    InputError
+        ``field`` names an existing file, or a folder that cannot be created.
+    """
+    folder = Path(folder)
+    missing = []
+    probe = folder.absolute()
+    while not os.path.lexists(probe) and probe != probe.parent:
+        missing.append(probe)
+        probe = probe.parent
+    try:
+        for path in reversed(missing):
+            path.mkdir()
+            entry = _journal.get()
+            if entry is not None:
+                entry.created(path)
+    except OSError as err:
+        raise InputError(field, f"be a folder tidal can create ({err.strerror or err})", folder.as_posix()) from None
+    if not folder.is_dir():
+        raise InputError(field, "be a folder, not a file", folder.as_posix())
+    return folder
+
+
+def check_inside(folder: Path, target: Path, field: str = "out") -> None:
+    """Refuse to write ``target`` when a link or a non-folder on its way inside ``folder`` would
+    send the write elsewhere, or when ``target`` is a folder.
+
+    Raises
+    ------
+    InputError
+        Naming the offending path.
+    """
+    relative = target.relative_to(folder)
+    probe = folder
+    for part in relative.parts[:-1]:
+        probe = probe / part
+        if probe.is_symlink():
+            raise InputError(field, "not hold symbolic links where tidal writes (tidal does not write through "
+                                    "them; remove the link)", probe.as_posix())
+        if probe.exists() and not probe.is_dir():
+            raise InputError(field, "hold a folder where tidal writes one (move or delete the file)",
+                             probe.as_posix())
+    if target.is_symlink():
+        raise InputError(field, "not hold symbolic links where tidal writes (tidal does not write through them; "
+                                "remove the link)", target.as_posix())
+    if target.is_dir():
+        raise InputError(field, "hold a file where tidal writes one, not a folder (move or delete it)",
+                         target.as_posix())
+
+
+_held_locks: dict[Path, list[int]] = {}   # folder -> [file descriptor, depth]: reentrant per process
+_held_guard = threading.Lock()
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path, field: str = "out") -> Iterator[None]:
+    """Hold the advisory lock of an output folder for the block (reentrant within the process).
+
+    The lock is ``flock`` on the folder itself, so no lock file is left behind and a killed
+    process's lock vanishes with it. The first holder in this process also removes what killed
+    writers left in the folder (:func:`sweep_stale`): with the lock held, none can be at work.
+    Platforms without ``fcntl`` (Windows) run unlocked.
+
+    Raises
+    ------
+    core.errors.EnvironmentProblem
+        Another process holds the lock: another tidal command is writing the folder.
+    """
+    try:
+        import fcntl
+    except ImportError:   # pragma: no cover - Windows
+        yield
+        return
+    path = Path(os.path.abspath(folder))
+    with _held_guard:
+        held = _held_locks.get(path)
+        if held is not None:
+            held[1] += 1
+    if held is None:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            os.close(fd)
+            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise EnvironmentProblem(field, "not be in use by another tidal command (wait for it to finish)",
+                                         Path(folder).as_posix()) from None
+            raise
+        with _held_guard:
+            _held_locks[path] = [fd, 1]
+        sweep_stale(path, recursive=False)
+    try:
+        yield
+    finally:
+        with _held_guard:
+            held = _held_locks[path]
+            held[1] -= 1
+            last = held[1] == 0
+            if last:
+                del _held_locks[path]
+        if last:
+            os.close(held[0])   # closing the descriptor releases the lock
 
 
 class OutputDir:
-    """Stage a command's files and publish them on success.
+    """Stage a task's files and publish them on success.
 
     Use as a context manager::
 
@@ -37,7 +275,9 @@ class OutputDir:
     Entering creates the folder (and missing parents) and proves it is writable, raising
     ``InputError("out", "be a writable folder", path)`` otherwise, so a command can check its
     output before any long computation. Files already in the folder are left alone unless the
-    command writes a file of the same name, which then replaces them.
+    task writes a file of the same name, which then replaces them. Before anything is renamed,
+    every target is checked (:func:`check_inside`: no link on the way, no folder where a file
+    goes); the renames themselves are journalled, so a failure half-way puts the old files back.
     """
 
     def __init__(self, folder: str | Path, field: str = "out", publish_first: tuple[str, ...] = ()):
@@ -47,15 +287,21 @@ class OutputDir:
         self.field = field  # names the folder in error messages
         self.written: list[Path] = []  #: final paths of the published files, after a success
         self._staging: Path | None = None
-        self._created: list[Path] = []  # folders this command made, deepest last
+        self._own_journal: Journal | None = None  # used when no command-wide journal is open
 
     # ------------------------------------------------------------------------------------
     def __enter__(self) -> "OutputDir":
+        if _journal.get() is None:
+            self._own_journal = Journal()
+            self._token = _journal.set(self._own_journal)
         try:
-            self._make_folders()
+            make_folder(self.folder, self.field)
             self._staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.folder))
+        except InputError:
+            self._end(failed=True)
+            raise
         except OSError:
-            self._remove_created_folders()
+            self._end(failed=True)
             raise InputError(self.field, "be a writable folder", str(self.folder)) from None
         return self
 
@@ -66,9 +312,20 @@ class OutputDir:
                 self._publish()
             except BaseException:
                 self._discard()
+                self._end(failed=True)
                 raise
+            self._end(failed=False)
         else:
             self._discard()
+            self._end(failed=True)
+
+    def _end(self, failed: bool) -> None:
+        """Close this folder's own journal (undoing it on failure); a command-wide one stays open."""
+        if self._own_journal is None:
+            return
+        _journal.reset(self._token)
+        self._own_journal.undo() if failed else self._own_journal.commit()
+        self._own_journal = None
 
     # ------------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -106,26 +363,17 @@ class OutputDir:
         return self.write_text(name, text + "\n")
 
     # ------------------------------------------------------------------------------------
-    def _make_folders(self) -> None:
-        missing = []
-        folder = self.folder.absolute()
-        while not folder.exists() and folder != folder.parent:
-            missing.append(folder)
-            folder = folder.parent
-        for folder in reversed(missing):
-            folder.mkdir()
-            self._created.append(folder)
-        if not self.folder.is_dir():
-            raise NotADirectoryError(str(self.folder))
-
     def _publish(self) -> None:
         assert self._staging is not None
         first = [self._staging / name for name in self.publish_first]
         staged = [p for p in first if p.is_file()] + sorted(
             p for p in self._staging.rglob("*") if p.is_file() and p not in first)
-        for source in staged:
-            target = self.folder / source.relative_to(self._staging)
-            target.parent.mkdir(parents=True, exist_ok=True)
+        targets = [self.folder / source.relative_to(self._staging) for source in staged]
+        for target in targets:   # every check before the first rename
+            check_inside(self.folder, target, self.field)
+        for source, target in zip(staged, targets):
+            make_folder(target.parent, self.field)
+            _keep(target)
             os.replace(source, target)
             self.written.append(target)
         shutil.rmtree(self._staging, ignore_errors=True)
@@ -135,44 +383,47 @@ class OutputDir:
         if self._staging is not None:
             shutil.rmtree(self._staging, ignore_errors=True)
             self._staging = None
-        self._remove_created_folders()
-
-    def _remove_created_folders(self) -> None:
-        for folder in reversed(self._created):
-            try:
-                folder.rmdir()  # only succeeds while empty: never deletes anything else
-            except OSError:
-                break
-        self._created.clear()
 
 
 def replace_text(path: str | Path, text: str) -> Path:
     """Write a UTF-8 text file through a hidden temporary sibling (``.<name>.tmp``) and a rename, so a
-    reader never sees half of it; :func:`sweep_stale` removes what a killed writer left."""
+    reader never sees half of it; :func:`sweep_stale` removes what a killed writer left.
+
+    The old file is noted in the command's journal first. A link at ``path`` is replaced by the file,
+    never written through, and the temporary file is created anew (``O_EXCL``, ``O_NOFOLLOW``), so a
+    link planted under its name cannot redirect the write.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
+    tmp.unlink(missing_ok=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    with open(fd, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(text)
+    _keep(path)
     os.replace(tmp, path)
     return path
 
 
-def sweep_stale(root: str | Path) -> list[Path]:
-    """Remove what killed writers left under ``root``: staging folders (``.tidal-staging-*``) and
-    hidden temporary files (``.<name>.tmp``), which a process killed with SIGKILL cannot clean up.
+def sweep_stale(root: str | Path, recursive: bool = True) -> list[Path]:
+    """Remove what killed writers left under ``root``: staging folders (``.tidal-staging-*``, journal
+    backups included) and hidden temporary files (``.<name>.tmp``), which a process killed with
+    SIGKILL cannot clean up.
 
-    Call it only when no writer can be at work under ``root`` (every task of the command has
-    finished): a live writer's staging folder looks the same. Returns what was removed.
+    Call it only when no writer can be at work there (the folder's lock is held, or every task of
+    the command has finished): a live writer's staging folder looks the same. ``recursive=False``
+    sweeps ``root`` itself only (where its own writers stage). Returns what was removed.
     """
     removed = []
     root = Path(root)
     if not root.is_dir():
         return removed
-    for path in sorted(root.rglob(STAGING_PREFIX + "*")):
+    find = root.rglob if recursive else root.glob
+    for path in sorted(find(STAGING_PREFIX + "*")):
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
-    for path in sorted(root.rglob(".*.tmp")):
+    for path in sorted(find(".*.tmp")):
         if path.is_file() or path.is_symlink():
             path.unlink(missing_ok=True)
             removed.append(path)

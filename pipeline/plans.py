@@ -107,19 +107,26 @@ def run_styles(runs: dict[str, tuple[RunConfig, Path]], root: str | Path, execut
     executor : pipeline.executors.LocalExecutor or alike
         Anything with ``run(plan)``.
     """
+    import contextlib
+
+    from .outputs import folder_lock, make_folder
+
     log = stage_logger("run")
-    for cfg, folder in runs.values():
-        folder.mkdir(parents=True, exist_ok=True)
-        with run_log(folder / RUN_LOG_FILE):
-            log.info(f"== tidal run: {cfg.style.name} into {folder.as_posix()}/")
-            executor.run(style_plan(folder, cfg))
-    volume_plot = None
-    if len(runs) > 1:
-        executor.run([volumes_task(root, {name: folder for name, (_, folder) in runs.items()})])
-        volume_plot = all_volumes_plot(root)
-    for cfg, folder in runs.values():
-        with run_log(folder / RUN_LOG_FILE):
-            executor.run([report_task(folder, cfg, volume_plot)])
+    folders = ([Path(root)] if len(runs) > 1 else []) + [folder for _, folder in runs.values()]
+    with contextlib.ExitStack() as locks:   # every folder the run writes, held for the whole run
+        for folder in sorted({Path(f).absolute() for f in folders}):
+            locks.enter_context(folder_lock(make_folder(folder)))
+        for cfg, folder in runs.values():
+            with run_log(folder / RUN_LOG_FILE):
+                log.info(f"== tidal run: {cfg.style.name} into {folder.as_posix()}/")
+                executor.run(style_plan(folder, cfg))
+        volume_plot = None
+        if len(runs) > 1:
+            executor.run([volumes_task(root, {name: folder for name, (_, folder) in runs.items()})])
+            volume_plot = all_volumes_plot(root)
+        for cfg, folder in runs.values():
+            with run_log(folder / RUN_LOG_FILE):
+                executor.run([report_task(folder, cfg, volume_plot)])
 
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
+from core.errors import InputError
 from exporters import EXPORT_MANIFEST_FILE, VAT_FILES, ExportOptions, export_files
 
 #: top-level packages of tidal: imports of anything else (numpy, MuJoCo, ...) are not followed
@@ -423,6 +424,10 @@ class Manifest:
         self.stages[stage] = {"key": key, "outputs": dict(sorted(files.items()))}
         self.save()
 
+    def recorded(self) -> dict[str, str]:
+        """Every file (name → SHA-256) the stages recorded here wrote."""
+        return {name: digest for entry in self.stages.values() for name, digest in entry.get("outputs", {}).items()}
+
     def forget(self, stage: str) -> None:
         self.stages.pop(stage, None)
         self.save()
@@ -432,3 +437,40 @@ class Manifest:
 
         replace_text(self.folder / MANIFEST_FILE,
                      json.dumps({"format": MANIFEST_FORMAT, "stages": self.stages}, sort_keys=True, indent=2) + "\n")
+
+
+def export_manifest_files(folder: str | Path) -> dict[str, str]:
+    """The files (name → SHA-256) an earlier export recorded in ``folder``'s export manifest; {} when none."""
+    path = Path(folder) / EXPORT_MANIFEST_FILE
+    try:
+        files = json.loads(path.read_text()).get("files", {}) if path.is_file() else {}
+    except (ValueError, AttributeError, OSError):
+        files = {}
+    return files if isinstance(files, dict) else {}
+
+
+def check_unchanged(folder: str | Path, names: Iterable[str], recorded: Mapping[str, str]) -> None:
+    """Refuse to replace an output whose bytes no longer match what tidal recorded writing it.
+
+    Such a file was edited (or replaced) by someone since: it is the user's now, and rerunning must
+    not silently destroy the edit (the command's ``--force`` replaces it).
+
+    Parameters
+    ----------
+    folder : str or Path
+    names : iterable of str
+        The files about to be written, relative to ``folder``.
+    recorded : mapping of str to str
+        Name → SHA-256 that tidal recorded (a manifest's).
+
+    Raises
+    ------
+    core.errors.InputError
+        Field ``out``, naming the first changed file.
+    """
+    folder = Path(folder)
+    for name in names:
+        path = folder / name
+        if name in recorded and path.is_file() and not path.is_symlink() and file_digest(path) != recorded[name]:
+            raise InputError("out", "hold only files tidal wrote to replace them (this one changed since; "
+                                    "rerun with --force to replace it)", path.as_posix())

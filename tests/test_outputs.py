@@ -62,7 +62,9 @@ def test_a_folder_that_cannot_be_made_is_an_input_error(tmp_path, make_target):
     with pytest.raises(InputError) as caught:
         with OutputDir(target):
             pytest.fail("the block must not run")
-    assert str(caught.value) == f"out must be a writable folder, got {str(target)!r}"
+    message = str(caught.value)
+    assert message.startswith("out must be a folder") and message.endswith(f", got {str(target)!r}"), message
+    assert "\n" not in message
     assert _all_entries(tmp_path) == ["file.txt"]
 
 

@@ -51,14 +51,20 @@ def test_cache_rules(tmp_path):
     assert all(forced[s] != after[s] for s in STAGE_FILES)
 
 
-def test_an_altered_output_reruns_its_stage(tmp_path):
+def test_an_altered_output_is_the_users_until_force(tmp_path, capsys):
     out = tmp_path / "casual"
     assert main(["run", "--out", str(out), *SHORT]) == 0
-    (out / "breath.glb").write_bytes(b"damaged")
+    (out / "breath.glb").write_bytes(b"edited by hand")
     before = mtimes(out)
-    assert main(["run", "--out", str(out), *SHORT]) == 0
-    after = mtimes(out)
-    assert after["simulate"] == before["simulate"] and after["skin"] == before["skin"]
+    capsys.readouterr()
+    # the edit is refused to overwrite, in one line, and nothing changes
+    assert main(["run", "--out", str(out), *SHORT]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "breath.glb" in err and "--force" in err, err
+    assert (out / "breath.glb").read_bytes() == b"edited by hand"
+    assert mtimes(out) == before
+    # --force reruns every stage and replaces it
+    assert main(["run", "--out", str(out), "--force", *SHORT]) == 0
     assert (out / "breath.glb").read_bytes()[:4] == b"glTF"
 
 

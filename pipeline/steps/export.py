@@ -1,13 +1,13 @@
 """The ``export`` stage: clip.npz → USD, EXR vertex textures and glTF (``exporters``) and export_manifest.json.
 
 The export manifest lists every file an export wrote into the folder, with its SHA-256; an export
-replaces only files listed there, and refuses to overwrite any other (a user's own file). It is
+replaces only files listed there whose bytes still match (``pipeline.executors.run_task`` checks
+those before the stage runs), and refuses to overwrite any other (a user's own file). It is
 moved into place before the files it lists, so a run cut short still owns what it had begun to write.
 """
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Mapping
 
@@ -15,26 +15,16 @@ from core.errors import InputError
 from exporters import EXPORT_MANIFEST_FILE, check_clip, export_clip, export_files
 from pipeline.logs import stage_logger
 from pipeline.outputs import OutputDir
-from pipeline.stages import CLIP_FILE, RunConfig
+from pipeline.stages import CLIP_FILE, RunConfig, export_manifest_files
 from pipeline.steps import load_input
 from skinning.clip import BreathClip
 
 log = stage_logger("export")
 
 
-def manifest_files(folder: Path) -> dict[str, str]:
-    """The files (name → SHA-256) an earlier export recorded in ``folder``; {} when none."""
-    path = folder / EXPORT_MANIFEST_FILE
-    try:
-        files = json.loads(path.read_text()).get("files", {}) if path.is_file() else {}
-    except (ValueError, AttributeError):
-        files = {}
-    return files if isinstance(files, dict) else {}
-
-
 def check_not_foreign(folder: Path, names: list[str]) -> None:
     """InputError (field ``out``) when ``folder`` holds a file of one of ``names`` that no export wrote."""
-    listed = manifest_files(folder)
+    listed = export_manifest_files(folder)
     for name in names:
         target = folder / name
         if target.exists() and (name not in listed or not target.is_file()):
@@ -47,7 +37,7 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
     check_not_foreign(out.folder, names)
     clip = check_clip(load_input(BreathClip, inputs[CLIP_FILE], "clip", CLIP_FILE))
     export_clip(clip, out.root, config.export)
-    files = {n: d for n, d in manifest_files(out.folder).items() if (out.folder / n).is_file()}
+    files = {n: d for n, d in export_manifest_files(out.folder).items() if (out.folder / n).is_file()}
     files.update({n: hashlib.sha256((out.root / n).read_bytes()).hexdigest() for n in names})
     out.write_json(EXPORT_MANIFEST_FILE, {"clip": Path(inputs[CLIP_FILE]).name, "formats": list(config.export.formats),
                                           "files": dict(sorted(files.items()))})
