@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from .logs import stage_logger
-from .outputs import OutputDir, folder_lock, make_folder
+from .outputs import OutputDir, check_inside, folder_lock, make_folder
 from .stages import Manifest, Task, check_unchanged, export_manifest_files
 from .steps import written_list
 
@@ -89,6 +89,8 @@ def _run_task_locked(task: Task, *, force: bool, cache: bool, progress: bool,
             log.info(f"{stage.name}: up to date (skipped)")
             return TaskResult(task, False, ())
     outputs = task.outputs
+    for name in outputs:   # a link or a folder in an output's place: refused before any work
+        check_inside(task.folder, task.folder / name)
     if not force:   # an output someone edited since tidal wrote it is theirs: refuse, before any work
         check_unchanged(task.folder, outputs, {**(manifest.recorded() if manifest is not None else {}),
                                                **export_manifest_files(task.folder)})

@@ -6,11 +6,21 @@ messages are the request's own (``seconds``, ``fps``); the command line names th
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 from typing import Any
 
+from core import validate as val
 from core.errors import InputError
+from core.limits import (
+    MAX_FRAMES,
+    MAX_SIMULATED_S,
+    MAX_SIMULATION_STEPS,
+    MIN_FPS,
+    MIN_FRAMES_PER_BREATH,
+)
 
+from .config import SKIN_PREFIX
 from .logs import run_log, stage_logger
 from .stages import (
     ALL_VOLUMES_PLOT_FILE,
@@ -24,16 +34,92 @@ from .stages import (
     task,
 )
 
+_UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")  # as the command line names a style's folder
 
-def check_simulation(style: Any, anatomy: Any, seconds: float, fps: float) -> None:
-    """Frames must land on simulation steps, and a recording must hold a whole breath to be measured."""
-    from sim.simulate import steps_per_frame
 
-    rate = 1.0 / float(anatomy.data["timestep"])
-    if fps > rate or steps_per_frame(1.0 / rate, fps) is None:
+def check_simulation(style: Any, anatomy: Any, seconds: float, fps: float, warmup: float | None = None) -> None:
+    """Check a simulation request before anything is simulated.
+
+    Frames must land on simulation steps and resolve a breath, a recording must hold a whole breath
+    to be measured, and the run must stay inside tidal's limits (``core.limits``): simulated time,
+    recorded frames and simulation steps.
+
+    Parameters
+    ----------
+    style : sim.control.BreathStyle
+    anatomy : sim.anatomy.AnatomyConfig
+    seconds : float [s]
+        Recorded time, after the warm-up.
+    fps : float [frames/s]
+    warmup : float [s] or None
+        None: the simulation's own (``sim.simulate.default_warmup``).
+
+    Raises
+    ------
+    InputError
+        Field ``seconds``, ``fps``, ``warmup`` or ``timestep`` (the anatomy's).
+    """
+    from sim.simulate import default_warmup, steps_per_frame
+
+    seconds = val.positive("seconds", seconds)
+    fps = val.positive("fps", fps)
+    warmup_s = default_warmup(style) if warmup is None else val.non_negative("warmup", warmup)
+    timestep = float(anatomy.data["timestep"])
+    rate = 1.0 / timestep
+    _check_breath_frames("fps", fps, style)
+    if fps > rate or steps_per_frame(timestep, fps) is None:
         raise InputError("fps", f"divide the simulation's step rate of {rate:g} Hz (e.g. 30, 60, 120)", fps)
     if seconds + 1e-9 < style.period_s:
         raise InputError("seconds", f"cover at least one breath of {style.name} ({style.period_s:g} s)", seconds)
+    if seconds + warmup_s > MAX_SIMULATED_S:
+        field, value = ("warmup", warmup) if warmup is not None and seconds <= MAX_SIMULATED_S else ("seconds", seconds)
+        raise InputError(field, f"keep the simulated time at most {MAX_SIMULATED_S:g} s, the warm-up of "
+                                f"{warmup_s:g} s included", value)
+    _check_budget(seconds + warmup_s, timestep, seconds, fps)
+
+
+def check_scenario(anatomy: Any, seconds: float) -> None:
+    """Check a test scenario's request (``tidal simulate --scenario impact``) before it runs.
+
+    Parameters
+    ----------
+    anatomy : sim.anatomy.AnatomyConfig
+    seconds : float [s]
+        Simulated time after the ball's release.
+
+    Raises
+    ------
+    InputError
+        Field ``seconds`` or ``timestep``.
+    """
+    from sim.scenarios import SETTLE_S
+
+    seconds = val.positive("seconds", seconds)
+    if seconds + SETTLE_S > MAX_SIMULATED_S:
+        raise InputError("seconds", f"keep the simulated time at most {MAX_SIMULATED_S:g} s, the {SETTLE_S:g} s "
+                                    "of rest before the ball's release included", seconds)
+    # its samples (60 a second) stay inside MAX_FRAMES once the time does; its steps may not
+    _check_budget(seconds + SETTLE_S, float(anatomy.data["timestep"]))
+
+
+def _check_breath_frames(field: str, fps: float, style: Any) -> None:
+    """A rate of at least MIN_FPS that gives a breath of ``style`` MIN_FRAMES_PER_BREATH frames."""
+    need = max(MIN_FPS, MIN_FRAMES_PER_BREATH / style.period_s)
+    if fps < need:
+        raise InputError(field, f"be at least {need:g} frames/s, so a breath of {style.name} ({style.period_s:g} s) "
+                                f"spans {MIN_FRAMES_PER_BREATH} frames or more", fps)
+
+
+def _check_budget(total_s: float, timestep: float, recorded_s: float = 0.0, fps: float = 0.0) -> None:
+    """Recorded frames (``recorded_s`` [s] at ``fps``) and the steps of ``total_s`` [s] simulated at
+    ``timestep`` [s] inside MAX_FRAMES and MAX_SIMULATION_STEPS."""
+    frames = recorded_s * fps
+    if frames > MAX_FRAMES:
+        raise InputError("seconds", f"record at most {MAX_FRAMES} frames ({frames:.0f} at {fps:g} frames/s)",
+                         recorded_s)
+    if total_s / timestep > MAX_SIMULATION_STEPS:
+        raise InputError("timestep", f"be at least {total_s / MAX_SIMULATION_STEPS:.3g} s for {total_s:g} s of "
+                                     f"simulated time (at most {MAX_SIMULATION_STEPS} steps)", timestep)
 
 
 def with_baseline(config: RunConfig) -> RunConfig:
@@ -48,12 +134,35 @@ def with_baseline(config: RunConfig) -> RunConfig:
 
 
 def check_run(config: RunConfig) -> None:
-    """A whole run also needs more than two breaths: the skin stage cuts a whole one from two."""
-    check_simulation(config.style, config.anatomy, config.seconds, config.fps)
+    """Check a whole run (simulate to export) before anything runs.
+
+    On top of :func:`check_simulation`, a run needs more than two breaths (the skin stage cuts a
+    whole one from two), and its skin must fit the skin's limits (``skinning.stage.check_skin_size``).
+
+    Parameters
+    ----------
+    config : RunConfig
+        With a style, an anatomy and a skin config.
+
+    Raises
+    ------
+    InputError
+        Field ``seconds``, ``fps``, ``warmup``, ``timestep`` or one of the skin config's, as
+        ``skin.<key>`` (``tidal run --set skin.offsets.fps=...``).
+    """
+    from skinning.stage import check_skin_size
+
+    check_simulation(config.style, config.anatomy, config.seconds, config.fps, config.warmup)
     style = config.style
     if config.seconds < 2.0 * style.period_s + 1.0 / config.fps:
         raise InputError("seconds", f"cover more than two breaths of {style.name} ({2 * style.period_s:g} s) "
                                     "for the skin stage", config.seconds)
+    if config.skin is not None:
+        try:
+            check_skin_size(config.skin, style, config.seconds)
+        except InputError as err:
+            # the run's recording is not made yet: its length is the request's seconds
+            raise err.renamed("seconds" if err.field == "recording" else SKIN_PREFIX + err.field) from None
 
 
 def style_plan(folder: str | Path, config: RunConfig) -> list[Task]:
@@ -84,14 +193,15 @@ def skin_plan(recording: str | Path, folder: str | Path, config: RunConfig) -> l
             for name in ("secondary", "skin", "offsets")]
 
 
-def check_skin_input(recording: str | Path) -> None:
-    """The recording ``tidal skin`` is given must load and be long enough to cut a whole breath from."""
+def check_skin_input(recording: str | Path, skin: Any = None) -> None:
+    """The recording ``tidal skin`` is given must load and be long enough to cut a whole breath from,
+    and, with the ``skin`` config (``skinning.stage.SkinConfig``) to be made of it, fit the skin's limits."""
     from sim.recording import Recording
     from skinning.stage import check_recording
 
     from .steps import load_input
 
-    check_recording(load_input(Recording, recording, "recording", RECORDING_FILE))
+    check_recording(load_input(Recording, recording, "recording", RECORDING_FILE), skin)
 
 
 def run_styles(runs: dict[str, tuple[RunConfig, Path]], root: str | Path, executor: Any) -> None:
@@ -114,7 +224,7 @@ def run_styles(runs: dict[str, tuple[RunConfig, Path]], root: str | Path, execut
     log = stage_logger("run")
     folders = ([Path(root)] if len(runs) > 1 else []) + [folder for _, folder in runs.values()]
     with contextlib.ExitStack() as locks:   # every folder the run writes, held for the whole run
-        for folder in sorted({Path(f).absolute() for f in folders}):
+        for folder in sorted({Path(f) for f in folders}, key=lambda f: f.absolute().as_posix()):
             locks.enter_context(folder_lock(make_folder(folder)))
         for cfg, folder in runs.values():
             with run_log(folder / RUN_LOG_FILE):
@@ -175,7 +285,8 @@ def apply_plan(out: str | Path, config: RunConfig, files: dict[str, Path], breat
         if isinstance(breath, (str, Path)):
             clip = Path(breath)
         else:
-            folder = Path(clip_root) / name
+            # the style's name (a user's style file says it) as one safe path component under clip_root
+            folder = Path(clip_root) / (_UNSAFE_FOLDER_CHARS.sub("_", name).strip("._") or "style")
             style_config = with_baseline(dataclasses.replace(config, style=breath, baseline=None))
             check_run(style_config)
             tasks += [task(stage, folder, style_config) for stage in ("simulate", "secondary", "skin", "offsets")]

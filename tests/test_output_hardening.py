@@ -1,0 +1,309 @@
+"""Every command publishes all of its outputs or none, never writes through a link, refuses to
+overwrite a file the user changed, holds its output folder's lock, and cleans up after SIGTERM; a
+SIGKILLed run leaves nothing that a rerun does not remove. Each case is one a hostile user found:
+the commands below reproduce them as they were reported."""
+from __future__ import annotations
+
+import errno
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import make_tiny_clip
+
+from pipeline.cli import main
+from pipeline.outputs import STAGING_PREFIX
+
+SHORT = ["--seconds", "10", "--fps", "30", "--quiet"]
+QUICK_SIM = ["--style", "panting", "--seconds", "1", "--warmup", "0", "--fps", "30", "--quiet"]
+
+
+def tree(folder: Path, skip: tuple[str, ...] = ()) -> dict[str, str]:
+    """Every file under ``folder`` (hidden ones included) → SHA-256 of its bytes."""
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name not in skip}
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("tidal: error: "), err
+    return err
+
+
+@pytest.fixture
+def clip_file(tmp_path) -> Path:
+    path = tmp_path / "clip.npz"
+    make_tiny_clip().save_npz(path)
+    return path
+
+
+# ---- item 2: half-written output -------------------------------------------------------------
+
+def test_export_with_a_file_where_its_vat_folder_goes_writes_nothing(tmp_path, clip_file, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "vat").write_text("x\n")
+    assert main(["export", "--clip", str(clip_file), "--out", str(out)]) == 2
+    assert "out/vat" in one_error_line(capsys)
+    assert tree(out) == {"vat": hashlib.sha256(b"x\n").hexdigest()}
+
+
+def test_simulate_with_a_folder_where_its_recording_goes_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    (out / "recording.npz").mkdir(parents=True)
+    assert main(["simulate", *QUICK_SIM, "--out", str(out)]) == 2
+    assert "recording.npz" in one_error_line(capsys)
+    assert sorted(p.name for p in out.iterdir()) == ["recording.npz"]
+    assert not any((out / "recording.npz").iterdir())
+
+
+@pytest.mark.slow
+def test_a_late_refusal_in_tidal_run_puts_the_folder_back(tmp_path, capsys):
+    """The skin stage refuses a fold after simulate and secondary have published: into a new folder
+    nothing remains; into an earlier run's folder every file (log and manifest too) is as it was."""
+    fresh = tmp_path / "fresh"
+    assert main(["run", "--out", str(fresh), *SHORT, "--set", "skin.fat.thickness=50"]) == 2
+    one_error_line(capsys)
+    assert not fresh.exists()
+
+    out = tmp_path / "earlier"
+    assert main(["run", "--out", str(out), *SHORT]) == 0
+    before = tree(out)
+    # a changed anatomy reruns (and publishes) simulate and secondary before skin refuses
+    assert main(["run", "--out", str(out), *SHORT, "--set", "muscles.intercostals.kpe=505",
+                 "--set", "skin.fat.thickness=50"]) == 2
+    one_error_line(capsys)
+    assert tree(out) == before
+
+
+# ---- item 3: the disk, not the input ----------------------------------------------------------
+
+def _disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device", "recording.npz")
+
+
+@pytest.mark.parametrize("command", ["simulate", "export"])
+def test_a_full_disk_is_one_line_exit_4_and_no_files(tmp_path, clip_file, capsys, monkeypatch, command):
+    import core.npz
+    import exporters.gltf
+
+    monkeypatch.setattr(core.npz, "write_npz", _disk_full)          # the recording's writer
+    monkeypatch.setattr(exporters.gltf, "write_gltf", _disk_full)   # one of the export's writers
+    out = tmp_path / "out"
+    argv = (["simulate", *QUICK_SIM] if command == "simulate" else ["export", "--clip", str(clip_file), "--quiet"])
+    assert main([*argv, "--out", str(out)]) == 4
+    assert "No space left on device" in one_error_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_full_disk_in_tidal_run_and_skin(tmp_path, capsys, monkeypatch):
+    import skinning.clip
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "--seconds", "10", "--fps", "30", "--quiet", "--out", str(out)]) == 0
+    before = tree(out)
+    monkeypatch.setattr(skinning.clip, "save_dataclass", _disk_full)   # clip.npz: the offsets stage
+    assert main(["skin", "--recording", str(out / "recording.npz"), "--quiet"]) == 4
+    one_error_line(capsys)
+    assert tree(out) == before
+    run = tmp_path / "run"
+    assert main(["run", "--out", str(run), *SHORT]) == 4
+    one_error_line(capsys)
+    assert not run.exists()
+
+
+def test_out_naming_a_file_is_one_line(tmp_path, capsys):
+    (tmp_path / "afile").write_text("mine\n")
+    assert main(["run", "--out", str(tmp_path / "afile"), *SHORT]) == 2
+    assert "afile" in one_error_line(capsys)
+    assert main(["simulate", *QUICK_SIM, "--out", str(tmp_path / "afile" / "sub")]) == 2
+    one_error_line(capsys)
+    assert (tmp_path / "afile").read_text() == "mine\n"
+
+
+def test_a_folder_without_write_permission_is_one_line(tmp_path, clip_file, capsys, monkeypatch):
+    """As root every folder is writable, so the refusal is the file system's, simulated."""
+    import tempfile as tempfile_module
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp_path / "ro"))
+
+    (tmp_path / "ro").mkdir()
+    monkeypatch.setattr(tempfile_module, "mkdtemp", read_only)
+    assert main(["export", "--clip", str(clip_file), "--out", str(tmp_path / "ro"), "--quiet"]) == 2
+    assert "ro" in one_error_line(capsys)
+    assert list((tmp_path / "ro").iterdir()) == []
+
+
+# ---- item 5: a user's edit -----------------------------------------------------------------------
+
+def test_export_refuses_to_overwrite_an_edited_file_unless_forced(tmp_path, clip_file, capsys):
+    out = tmp_path / "out"
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 0
+    (out / "breath.glb").write_bytes(b"my edit")
+    before = tree(out)
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 2
+    err = one_error_line(capsys)
+    assert "breath.glb" in err and "--force" in err
+    assert tree(out) == before
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet", "--force"]) == 0
+    assert (out / "breath.glb").read_bytes()[:4] == b"glTF"
+
+
+# ---- item 6: links -------------------------------------------------------------------------------
+
+def test_a_linked_vat_folder_is_refused(tmp_path, clip_file, capsys):
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    elsewhere.mkdir()
+    (out / "vat").symlink_to(elsewhere, target_is_directory=True)
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 2
+    assert "link" in one_error_line(capsys)
+    assert list(elsewhere.iterdir()) == []
+    assert sorted(p.name for p in out.iterdir()) == ["vat"]
+
+
+def test_a_linked_output_file_is_refused_and_its_target_untouched(tmp_path, clip_file, capsys):
+    out, target = tmp_path / "out", tmp_path / "precious.txt"
+    out.mkdir()
+    target.write_text("precious\n")
+    (out / "breath.glb").symlink_to(target)
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 2
+    one_error_line(capsys)
+    assert target.read_text() == "precious\n"
+
+
+@pytest.mark.slow
+def test_linked_run_log_and_manifest_temporary_are_not_written_through(tmp_path, capsys):
+    target = tmp_path / "precious.txt"
+    target.write_text("precious\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.log").symlink_to(target)
+    assert main(["run", "--out", str(out), *SHORT]) == 2
+    assert "run.log" in one_error_line(capsys)
+    assert target.read_text() == "precious\n"
+    (out / "run.log").unlink()
+    (out / ".manifest.json.tmp").symlink_to(target)
+    assert main(["run", "--out", str(out), *SHORT]) == 0
+    assert target.read_text() == "precious\n"
+    assert not (out / ".manifest.json.tmp").exists()
+
+
+# ---- item 8: the folder's lock ----------------------------------------------------------------
+
+def test_a_folder_another_command_holds_is_refused_at_once(tmp_path, clip_file, capsys):
+    """A second command into a folder whose lock another process holds refuses in one line (exit 4)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, os, sys, time\n"
+        f"fd = os.open({str(out)!r}, os.O_RDONLY)\n"
+        "fcntl.flock(fd, fcntl.LOCK_EX)\n"
+        "print('locked', flush=True)\n"
+        "time.sleep(60)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 4
+        assert "in use by another tidal command" in one_error_line(capsys)
+        assert list(out.iterdir()) == []
+    finally:
+        holder.kill()
+        holder.wait()
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 0
+
+
+@pytest.mark.slow
+def test_two_runs_into_one_folder_never_mix(tmp_path, capsys):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(out), *SHORT]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "run.log").exists() and time.monotonic() < deadline and first.poll() is None:
+        time.sleep(0.05)
+    assert first.poll() is None, first.stderr.read()   # the first run holds the folder now
+    assert main(["run", "--out", str(out), *SHORT]) == 4
+    assert "in use" in one_error_line(capsys)
+    assert first.wait(timeout=240) == 0, first.stderr.read()
+    reference = tmp_path / "reference"
+    assert main(["run", "--out", str(reference), *SHORT]) == 0
+    assert tree(out, skip=("run.log",)) == tree(reference, skip=("run.log",))
+
+
+# ---- item 7 and the kill test ------------------------------------------------------------------
+
+def _start_run(out: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(out), *SHORT]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _wait_for_stage(proc: subprocess.Popen, out: Path, stage: str | None, timeout: float = 240) -> None:
+    """Until the run has recorded ``stage`` in its manifest (None: until its folder exists)."""
+    deadline = time.monotonic() + timeout
+    manifest = out / "manifest.json"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if stage is None and (out / "run.log").exists():
+            return
+        if stage is not None and manifest.is_file() and f'"{stage}"' in manifest.read_text():
+            return
+        time.sleep(0.02)
+
+
+def _staging_left(folder: Path) -> list[str]:
+    return [p.name for p in folder.rglob("*") if p.name.startswith(STAGING_PREFIX) or p.name.endswith(".tmp")]
+
+
+@pytest.mark.slow
+def test_runs_killed_at_many_points_rerun_to_the_same_bytes(tmp_path):
+    """SIGKILL or SIGTERM after each stage (and mid-stage, a moment later): SIGTERM leaves the folder as
+    it was (a new one is removed), SIGKILL leaves only hidden debris; every rerun completes with the
+    files of a run never interrupted, and no staging folder survives it."""
+    reference = tmp_path / "reference"
+    assert main(["run", "--out", str(reference), *SHORT]) == 0
+    expected = tree(reference, skip=("run.log",))
+    points = [(signal.SIGKILL, None, 0.8), (signal.SIGKILL, "simulate", 0.3), (signal.SIGKILL, "skin", 0.2),
+              (signal.SIGKILL, "export", 0.1), (signal.SIGTERM, None, 1.0), (signal.SIGTERM, "secondary", 0.3),
+              (signal.SIGTERM, "offsets", 0.2)]
+    for n, (sig, stage, delay) in enumerate(points):
+        out = tmp_path / f"killed{n}"
+        proc = _start_run(out)
+        _wait_for_stage(proc, out, stage)
+        time.sleep(delay)
+        if proc.poll() is None:
+            os.killpg(proc.pid, sig)
+        status = proc.wait(timeout=120)
+        if sig == signal.SIGTERM and status != 0:
+            assert status == 143, proc.stderr.read()
+            assert not out.exists(), f"SIGTERM after {stage}: the new folder must be removed"
+        assert main(["run", "--out", str(out), *SHORT]) == 0
+        assert tree(out, skip=("run.log",)) == expected, f"{sig.name} after {stage}"
+        assert _staging_left(out) == [], f"{sig.name} after {stage}"
+
+
+@pytest.mark.slow
+def test_sigterm_into_an_earlier_runs_folder_leaves_it_as_it_was(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", "--out", str(out), *SHORT]) == 0
+    before = tree(out)
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(out), *SHORT,
+           "--set", "muscles.intercostals.kpe=505"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    manifest = out / "manifest.json"
+    deadline = time.monotonic() + 240
+    # the new simulation has published when the manifest records it again (forgotten, then recorded)
+    while time.monotonic() < deadline and proc.poll() is None:
+        if '"secondary"' not in manifest.read_text() and '"simulate"' in manifest.read_text():
+            break
+        time.sleep(0.02)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGTERM)
+    assert proc.wait(timeout=120) == 143, proc.stderr.read()
+    assert tree(out) == before
