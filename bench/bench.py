@@ -323,6 +323,7 @@ def main() -> None:
     lines += skin_lines(model, style)
     lines += apply_lines(model, style)
     lines += process_lines(model, style)
+    lines += memory_lines()
     for name, value in lines:
         print(f"{name}: {value}")
     sys.stdout.flush()   # the figures so far, before the library's minutes
@@ -418,6 +419,61 @@ def process_lines(model, style) -> list[tuple[str, str]]:
     total = time.perf_counter() - started
     out.append(("sims_per_process_overhead_s", fmt(total - again.timing["loop_wall_seconds"])))
     return out
+
+
+MEMORY_SECONDS = (10.0, 600.0)   #: recorded seconds of the start-up and the long peak-memory runs
+
+
+def _peak_process_mib(args: list[str], folder: Path) -> float:
+    """Peak memory [MiB] of one whole process (its max RSS, from ``os.wait4``), which must succeed."""
+    import subprocess
+
+    proc = subprocess.Popen(args, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, args)
+    # ru_maxrss is KiB on Linux, bytes on macOS
+    return usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+
+
+def memory_lines() -> list[tuple[str, str]]:
+    """Peak memory of whole ``tidal simulate`` processes against the recording they write, one run each.
+
+    simulate_10s_peak_mib
+        The peak memory (max RSS, MiB, from ``os.wait4``) of ``tidal simulate --style casual
+        --seconds 10`` into a new folder: the start-up baseline (imports, model, kernels, a small
+        recording).
+    simulate_600s_peak_mib, simulate_600s_file_mib
+        The same for ``--seconds 600`` (about 30 s of wall time, so run once), and the size of the
+        recording.npz it writes [MiB].
+    simulate_peak_growth_vs_file
+        (peak(600) - peak(10)) / (file(600) - file(10)): the memory the extra simulated seconds cost
+        per byte they add to the recording. 1 is the frames held once; above it, copies of them or
+        rows per step grow with the run. The .npz writer adds a few hundredths that do not grow:
+        numpy's ``write_array`` copies up to 16 MiB of a member at a time, more than the 10 s run's
+        largest member.
+    """
+    import tempfile
+
+    from pipeline.stages import RECORDING_FILE
+
+    tidal = str(Path(sys.executable).parent / "tidal")
+    peak, size = {}, {}
+    with tempfile.TemporaryDirectory(prefix="tidal-bench-memory-") as tmp:
+        root = Path(tmp)
+        for seconds in MEMORY_SECONDS:
+            folder = root / f"sim{seconds:g}"
+            peak[seconds] = _peak_process_mib([tidal, "simulate", "--style", STYLE, "--seconds", f"{seconds:g}",
+                                               "--out", str(folder), "--quiet"], root)
+            size[seconds] = (folder / RECORDING_FILE).stat().st_size / 2**20
+    short, long = MEMORY_SECONDS
+    return [
+        (f"simulate_{short:g}s_peak_mib", fmt(peak[short])),
+        (f"simulate_{long:g}s_peak_mib", fmt(peak[long])),
+        (f"simulate_{long:g}s_file_mib", fmt(size[long])),
+        ("simulate_peak_growth_vs_file", fmt((peak[long] - peak[short]) / (size[long] - size[short]))),
+    ]
 
 
 def skin_lines(model, style) -> list[tuple[str, str]]:

@@ -26,6 +26,9 @@ BASELINE_STYLE = "casual"     #: panting and forced exhale are judged against th
 BASELINE_SECONDS_BREATHS = 3  #: whole breaths of the baseline run
 BASELINE_FPS = 30.0
 HYSTERESIS = 0.3              #: fraction of the half range a breath must swing past the mean to count
+#: frames whose abdomen cross-section is computed at a time: its float64 temporaries for every frame
+#: at once would be several times the ring's share of the recording (about 60 MB for 600 s)
+AREA_BLOCK_FRAMES = 1024
 
 
 def cycles(recording: Recording, style: BreathStyle) -> list[slice]:
@@ -101,6 +104,39 @@ def principal_ptp(points: np.ndarray) -> float:
     return float(np.ptp(centred @ vt[0]))
 
 
+def ring_area(vertices: np.ndarray, ring: np.ndarray, block: int = AREA_BLOCK_FRAMES) -> np.ndarray:
+    """Area enclosed by a loop of vertices projected on the x-z plane, per frame (shoelace formula).
+
+    F frames, V vertices, R ring vertices.
+
+    Parameters
+    ----------
+    vertices : (F, V, 3) float
+        Any length unit (float32 recordings are widened to float64 first).
+    ring : (R,) int
+        The loop's vertex indices, in order around it.
+    block : int
+        Frames computed at a time: the temporaries are a block's, not the recording's.
+
+    Returns
+    -------
+    (F,) float64
+        In the unit of ``vertices``, squared.
+    """
+    area = np.empty(vertices.shape[0])
+    for first in range(0, vertices.shape[0], block):
+        xz = vertices[first:first + block, ring][:, :, [0, 2]].astype(np.float64)
+        cross = xz[:, :, 0] * np.roll(xz[:, :, 1], -1, axis=1) - np.roll(xz[:, :, 0], -1, axis=1) * xz[:, :, 1]
+        # Summed vertex by vertex in ring order, which is how np.sum(axis=1) adds a frames-first array
+        # like this one, except one of a single frame, which it sums pairwise: every block then gives
+        # the same bits whatever its length.
+        total = cross[:, 0].copy()
+        for k in range(1, cross.shape[1]):
+            total += cross[:, k]
+        area[first:first + block] = 0.5 * np.abs(total)
+    return area
+
+
 def phase_lag_s(signal: np.ndarray, drive: np.ndarray, fps: float, period_s: float) -> float:
     """Delay of ``signal`` behind ``drive`` by circular cross-correlation over whole breaths.
 
@@ -164,9 +200,7 @@ def compute_metrics(recording: Recording, model: TorsoModel, style: BreathStyle)
     # The dome's summit (our single dome's top, the central tendon) stands for the hemidiaphragm domes
     # that ultrasound follows.
     dome = rec.landmarks[:, names.index("diaphragm_apex"), 1]
-    ring = rec.gut_vertices[:, model.abdomen_ring][:, :, [0, 2]].astype(np.float64)
-    belly_area = 0.5 * np.abs(np.sum(ring[:, :, 0] * np.roll(ring[:, :, 1], -1, axis=1)
-                                     - np.roll(ring[:, :, 0], -1, axis=1) * ring[:, :, 1], axis=1))
+    belly_area = ring_area(rec.gut_vertices, model.abdomen_ring)
     chest = rec.landmarks[:, names.index("upper_chest")]
     belly = rec.landmarks[:, names.index("abdomen_front"), 2]
     drive = 1.0 - rec.contraction[:, CHANNEL_OUTER_INTERCOSTAL]

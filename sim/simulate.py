@@ -22,7 +22,7 @@ from numba import njit
 
 from core.rotations import rotation_angle_about
 
-from .control import BreathStyle
+from .control import CHANNEL_COUNT, BreathStyle
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
@@ -36,6 +36,10 @@ ATTACHMENT_LIMIT = 0.05  # m
 #: from a steady cycle: the gut and the cage settle under gravity within about two breaths.
 MIN_WARMUP_S = 12.0
 STRAIN_CHECK_PERIOD_S = 0.25  #: s between full strain checks (non-finite values are checked every frame)
+#: s of steps whose control signals are made at a time (rounded to whole frames' steps), as the run
+#: reaches them: rows for every step of the run (t, a and r: 72 B a step, 32 MB for 600 s) held next to
+#: the frames would make a run's memory grow 7 % faster than the recording it writes.
+SIGNAL_BLOCK_S = 1.0
 
 
 def _keep_mujoco_warning(message: str) -> None:
@@ -196,6 +200,99 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
             return n
         step2(model_address, data_address)
     return stop
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _filter_from(command, k_rise, k_fall, state):
+    """``sim.control.first_order_activation``'s recurrence, from ``state`` instead of from zero.
+
+    S steps, C channels.
+
+    Parameters
+    ----------
+    command : (S, C) float64
+        Commands u in [0, 1], one row per step.
+    k_rise, k_fall : float
+        The fraction of ``u - a`` closed in one step while rising (u > a) and otherwise.
+    state : (C,) float64
+        The activations before the first row; replaced by those after the last.
+
+    Returns
+    -------
+    (S, C) float64
+        Activations.
+    """
+    out = np.empty_like(command)
+    for c in range(command.shape[1]):
+        a = state[c]
+        for n in range(command.shape[0]):
+            u = command[n, c]
+            a += (u - a) * (k_rise if u > a else k_fall)
+            out[n, c] = a
+        state[c] = a
+    return out
+
+
+class StepSignals:
+    """The control signals of a run's steps, made one block of steps at a time as the run reaches them.
+
+    Row n of the blocks is bit for bit row n of ``style.signals_with_activation_dynamics(np.arange(steps)
+    * dt, rise_s, fall_s)``: ``style.signals`` is elementwise in time, the times are the same products
+    ``n * dt``, and the activation filter (:func:`_filter_from`, with the coefficients
+    ``first_order_activation`` computes) carries its state from one block to the next. A run then holds
+    one block of rows, not one row per step of the whole run.
+
+    Parameters
+    ----------
+    style : BreathStyle
+    dt : float [s]
+        The step.
+    steps : int
+        Steps of the whole run.
+    rise_s, fall_s : float [s]
+        The activation's time constants, as for ``signals_with_activation_dynamics``.
+    block : int
+        Steps per block (the last may be shorter).
+    """
+
+    def __init__(self, style: BreathStyle, dt: float, steps: int, rise_s: float, fall_s: float, block: int):
+        self.style, self.dt, self.steps, self.block = style, dt, steps, max(1, int(block))
+        # as signals_with_activation_dynamics: no filter for a single step or without time constants
+        self.filtered = steps >= 2 and (rise_s > 0 or fall_s > 0)
+        self.k_rise = 1.0 - math.exp(-dt / rise_s) if rise_s > 0 else 1.0
+        self.k_fall = 1.0 - math.exp(-dt / fall_s) if fall_s > 0 else 1.0
+        self._state = np.zeros(CHANNEL_COUNT)
+        self.start = self.stop = 0
+        self._a = self._r = np.zeros((0, CHANNEL_COUNT))
+
+    def rows(self, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """The block holding step ``n``: steps are asked for in order (a block once left is gone).
+
+        Parameters
+        ----------
+        n : int
+            A step, not before the current block's first.
+
+        Returns
+        -------
+        a, r : (S, CHANNEL_COUNT) float64
+            Activation and contraction ratio of the block's S steps (``block``; the last block may
+            have fewer).
+        start : int
+            The step of the block's first row (step n is row ``n - start``).
+
+        Raises
+        ------
+        ValueError
+            ``n`` is before the current block or not a step of the run.
+        """
+        if not self.start <= n < self.steps:
+            raise ValueError(f"step must be in [{self.start}, {self.steps}), got {n}")
+        while n >= self.stop:   # the blocks in order: each filter starts where the last one ended
+            self.start, self.stop = self.stop, min(self.stop + self.block, self.steps)
+            u, self._r = self.style.signals(np.arange(self.start, self.stop) * self.dt)
+            self._a = _filter_from(u, self.k_rise, self.k_fall, self._state) if self.filtered else u
+        return self._a, self._r, self.start
 
 
 @dataclass
@@ -493,9 +590,6 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     n_warm = int(round(warmup / dt))
     n_rec = int(round(seconds / dt))
     n_total = n_warm + n_rec
-    t_steps = np.arange(n_total) * dt
-    chan_a, chan_r = style.signals_with_activation_dynamics(t_steps, model.activation_rise_s,
-                                                            model.activation_fall_s)
     frame_every = 1.0 / fps
     frame_steps = np.unique(np.round(n_warm + np.arange(0.0, seconds - 1e-12, frame_every) / dt).astype(np.int64))
     frame_steps = frame_steps[frame_steps < n_total]
@@ -510,12 +604,18 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
     body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
     marks = np.empty((n_frames, len(model.landmark_nodes), 3))
+    activation = np.empty((n_frames, CHANNEL_COUNT))
+    contraction = np.empty((n_frames, CHANNEL_COUNT))
     check_every = max(1, int(round(1.0 / (fps * dt))))  # cheap non-finite check between frames
     strain_every = max(1, int(round(fps * STRAIN_CHECK_PERIOD_S)))
+    # Blocks of whole spans of check_every steps: a span (below) never crosses a block's end.
+    signals = StepSignals(style, dt, n_total, model.activation_rise_s, model.activation_fall_s,
+                          check_every * max(1, int(round(SIGNAL_BLOCK_S / (check_every * dt)))))
 
     # Compile (or load from numba's cache) every kernel on a throwaway state, so the timed loop below
     # measures simulation, not compilation.
     warm = sim.initial_state()
+    chan_a, chan_r, _ = signals.rows(0)
     sim.step(warm, chan_a, chan_r, 0)
     sim.run_steps(warm, chan_a, chan_r, 1, 2)
     sim.lung_volume(state)
@@ -532,11 +632,13 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     # The steps between frames run in compiled spans of at most check_every steps; after each span
     # Python checks for a blow-up (an inside-out gut stops the span early; MuJoCo counts its own
     # unstable accelerations). A frame's step is run here: its state is recorded between mj_step1
-    # and the forces, as the anchors, volumes and rib angles are measured there.
+    # and the forces, as the anchors, volumes and rib angles are measured there. The kernels index
+    # the signals of the current block, so steps are passed to them counted from its start.
     for frame, frame_step in enumerate([*frame_steps.tolist(), n_total]):
         while n < frame_step:
             stop = min(frame_step, (n // check_every + 1) * check_every)
-            reached = sim.run_steps(state, chan_a, chan_r, n, stop)
+            chan_a, chan_r, start = signals.rows(n)
+            reached = start + sim.run_steps(state, chan_a, chan_r, n - start, stop - start)
             if reached < stop or bad_qacc.number:
                 state.time = reached * dt
                 sim.check_finite(state, strains=True)
@@ -559,7 +661,10 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         body_pos[frame] = d.xpos[1:]
         body_quat[frame] = d.xquat[1:]
         marks[frame] = state.node_pos[model.landmark_nodes]
-        sim.forces_and_soft_step(state, chan_a, chan_r, n)
+        chan_a, chan_r, start = signals.rows(n)
+        activation[frame] = chan_a[n - start]
+        contraction[frame] = chan_r[n - start]
+        sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
         gut_vol[frame] = sim._out[0]
         mujoco.mj_step2(m, d)
         n += 1
@@ -577,7 +682,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         gut_faces=model.gut_faces.astype(np.int32), rib_angles_deg=ribs, **model.face_labels(),
         body_names=tuple(model.body_names[1:]), body_positions=body_pos, body_quaternions=body_quat,
         landmark_names=model.landmark_names, landmarks=marks,
-        activation=chan_a[frame_steps], contraction=chan_r[frame_steps],
+        activation=activation, contraction=contraction,
         meta={"style": style.to_mapping(), "anatomy": model.config, "warmup_s": warmup, "timestep": dt,
               "seconds": seconds,
               "steps": n_total, "gut_rest_volume_l": model.gut_rest_volume * 1e3,

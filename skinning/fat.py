@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
+from numba import njit
 
 from core import validate as val
 from core.errors import InputError
-from core.geometry import face_normals
 
 MODES = ("mm", "percent")
 MAX_THICKNESS_MM = 100.0
@@ -243,15 +243,59 @@ def offset_surface(points: np.ndarray, normals: np.ndarray, thickness: np.ndarra
         thickness exceeds the local radius of curvature of a concave region).
     """
     skin = points + thickness[None, :, :, None] * normals
-    faces = grid_faces(points.shape[1], points.shape[2])
-    for frame in range(points.shape[0]):
-        base_n = face_normals(with_seam(points[frame][None])[0], faces)
-        skin_n = face_normals(with_seam(skin[frame][None])[0], faces)
-        cos = np.einsum("fk,fk->f", base_n, skin_n)
-        if np.any(cos < FOLD_COSINE):
-            worst = float(thickness.max() * 1e3)
-            folded = int((cos < FOLD_COSINE).sum())
-            raise InputError(field, f"not fold the skin (a {worst:.1f} mm layer turns "
-                                     f"{folded} faces inside out at frame {first_frame + frame})",
-                              shown if shown is not None else worst)
+    frames, rows, columns = points.shape[:3]
+    # the seam-duplicated grid's faces, pointing at the grid's own vertices (column `columns` is 0)
+    faces = grid_faces(rows, columns).astype(np.int64)
+    faces = (faces // (columns + 1)) * columns + (faces % (columns + 1)) % columns
+    frame, folded = _first_fold(np.ascontiguousarray(points).reshape(frames, rows * columns, 3),
+                                np.ascontiguousarray(skin).reshape(frames, rows * columns, 3), faces, FOLD_COSINE)
+    if frame >= 0:
+        worst = float(thickness.max() * 1e3)
+        raise InputError(field, f"not fold the skin (a {worst:.1f} mm layer turns "
+                                 f"{folded} faces inside out at frame {first_frame + frame})",
+                          shown if shown is not None else worst)
     return skin
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _first_fold(base, skin, faces, fold_cosine):
+    """The first frame where a skin face's unit normal and the muscle layer's beneath it have a
+    cosine below ``fold_cosine``, and how many faces do there; (-1, 0) when none does.
+
+    The same arithmetic as ``core.geometry.face_normals`` (cross product of the two edges from the
+    first corner, divided by its length; a degenerate face has a zero normal), one frame at a time,
+    without the per-frame arrays.
+
+    Parameters
+    ----------
+    base, skin : (F, V, 3) float64 [m]
+        The muscle layer and the skin over the same grid.
+    faces : (M, 3) int64
+        Corners in that grid.
+    fold_cosine : float
+    """
+    for f in range(base.shape[0]):
+        folded = 0
+        for k in range(faces.shape[0]):
+            a, b, c = faces[k, 0], faces[k, 1], faces[k, 2]
+            cos = 1.0
+            nx0 = ny0 = nz0 = 0.0
+            for layer in range(2):
+                p = base if layer == 0 else skin
+                ux, uy, uz = p[f, b, 0] - p[f, a, 0], p[f, b, 1] - p[f, a, 1], p[f, b, 2] - p[f, a, 2]
+                vx, vy, vz = p[f, c, 0] - p[f, a, 0], p[f, c, 1] - p[f, a, 1], p[f, c, 2] - p[f, a, 2]
+                nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+                length = np.sqrt(nx * nx + ny * ny + nz * nz)
+                if length > 0.0:
+                    nx, ny, nz = nx / length, ny / length, nz / length
+                else:
+                    nx = ny = nz = 0.0
+                if layer == 0:
+                    nx0, ny0, nz0 = nx, ny, nz
+                else:
+                    cos = nx0 * nx + ny0 * ny + nz0 * nz
+            if cos < fold_cosine:
+                folded += 1
+        if folded:
+            return f, folded
+    return -1, 0
