@@ -10,6 +10,7 @@ as the user's fault.
 """
 from __future__ import annotations
 
+import reprlib
 from typing import Any
 
 
@@ -32,11 +33,23 @@ class InputError(Exception):
 
     def __init__(self, field: str, rule: str, value: Any):
         self.field, self.rule, self.value = field, rule, value
-        super().__init__(f"{field} must {rule}, got {value!r}")
+        super().__init__(f"{field} must {rule}, got {_shown(value)}")
 
     def renamed(self, field: str) -> "InputError":
         """The same error about ``field`` (e.g. the flag that carried the value)."""
         return InputError(field, self.rule, self.value)
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to a readable length: a config may hold 50,000 numbers where one belongs,
+    and the message must stay one line a person reads."""
+    return _REPR.repr(value)
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 400   # long enough for any path, short enough to read
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+_REPR.maxlevel = 3
 
 
 class EnvironmentProblem(InputError):

@@ -19,6 +19,25 @@ MAX_FRAMES = 72_000
 #: than five times per breath and its volume measurements alias.
 MIN_FPS = 10.0
 
+#: Frames a breath must span at least (fps x breath period), for the simulation's recording and the
+#: skin's clip alike: the panting breath at ``MIN_FPS``. Fewer cannot show an inhale and an exhale
+#: (the volume measurements alias and the clip's loop is a handful of poses).
+MIN_FRAMES_PER_BREATH = 5
+
+#: Simulation steps of one run, warm-up included ((seconds + warm-up) / the anatomy's timestep):
+#: ``MAX_SIMULATED_S`` at the 0.2 ms step the paper's explicit Euler integrator needs. A step costs
+#: about 70 us, so this bounds a run to about 7 minutes whatever the timestep (1e-5 s would make the
+#: 20 minutes of ``MAX_SIMULATED_S`` an hour and a half); the shipped 1/720 s step reaches
+#: ``MAX_SIMULATED_S`` first.
+MAX_SIMULATION_STEPS = 6_000_000
+
+#: The highest frame rate of a clip or an animated character [frames/s]: beyond every engine's
+#: display rate, and each frame of a character's animation is a full copy of its mesh's offsets.
+MAX_CLIP_FPS = 240.0
+
+#: Local Dask workers ``tidal library --workers`` starts: each is a process of about 250 MB.
+MAX_LOCAL_WORKERS = 64
+
 #: Vertices of the skin mesh (u x v): a 1024 x 1024 grid, far finer than any engine's torso.
 MAX_SKIN_VERTICES = 1024 * 1024
 
@@ -34,6 +53,11 @@ MAX_TEXTURE_SIZE = 8192
 #: largest shipped config is under 20 kB; a library spec of thousands of runs fits in far less.
 MAX_CONFIG_BYTES = 1 << 20
 
+#: Runs of one library spec (the product of an entry's grid axes, summed over entries). The
+#: breath-space preset has 304; every run is checked and planned before any starts (about 2 ms
+#: each, so 20 s at the limit), and index.json and the library sheet list each one.
+MAX_LIBRARY_RUNS = 10_000
+
 #: Nesting depth of a TOML config (tables in tables, arrays in arrays). tidal's deepest config is 4
 #: levels; Python's parser recurses once per level, so a deep file would otherwise end in a
 #: RecursionError.
@@ -45,3 +69,8 @@ MAX_NPZ_BYTES = 4 << 30
 
 #: Members of one .npz file. tidal's files hold fewer than 40 arrays.
 MAX_NPZ_MEMBERS = 256
+
+#: Bytes of a text file ``tidal inspect`` parses whole (.usda, .json; a .usdc is read lazily). A
+#: breath.usda is a few MB (3.3 MB for 11 blend shapes of 2600 points); a parser holds a multiple of
+#: the text in memory, so this bounds an inspection to a few GB at worst (not measured at the limit).
+MAX_INSPECT_TEXT_BYTES = 256 << 20

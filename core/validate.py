@@ -16,6 +16,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import InputError
+from .limits import MIN_FPS, MIN_FRAMES_PER_BREATH
 
 _ABSENT = object()
 
@@ -23,6 +24,17 @@ _ABSENT = object()
 def is_number(value: Any) -> bool:
     """True for a real number (int, float or a numpy scalar of either), never for a bool."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def is_finite_number(value: Any) -> bool:
+    """True for a real number (not a bool) that is finite as a float: not NaN, not infinite, and not an
+    integer too large for a float (``float(10**400)`` raises OverflowError)."""
+    if not is_number(value):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def check_number(field: str, value: Any, *, lo: float | None = None, hi: float | None = None,
@@ -50,7 +62,7 @@ def check_number(field: str, value: Any, *, lo: float | None = None, hi: float |
         ``be a finite number``; ``be positive`` / ``be non-negative`` for a lower bound of 0 alone;
         ``be in [lo, hi]`` otherwise.
     """
-    if not is_number(value) or not math.isfinite(float(value)):
+    if not is_finite_number(value):
         raise InputError(field, "be a finite number", value)
     value = float(value)
     bad_lo = lo is not None and (value <= lo if lo_open else value < lo)
@@ -114,6 +126,38 @@ def check_integer(field: str, value: Any, *, lo: int | None = None, hi: int | No
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise InputError(field, f"be in [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]", value)
     return value
+
+
+def check_breath_rate(field: str, fps: float, period_s: float, style_name: str) -> float:
+    """A frame rate that resolves a breath: at least ``MIN_FPS``, and ``MIN_FRAMES_PER_BREATH`` frames a
+    breath of ``period_s`` [s] (a fast breath needs more).
+
+    Parameters
+    ----------
+    field : str
+        Dotted name used in the message (``fps``, ``offsets.fps``).
+    fps : float [frames/s]
+        A finite, positive rate (checked before).
+    period_s : float [s]
+        The breath's period.
+    style_name : str
+        The breath style, for the message.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        ``be at least N frames/s ...``.
+    """
+    if fps < MIN_FPS:
+        raise InputError(field, f"be at least {MIN_FPS:g} frames/s, the lowest rate that resolves a fast breath", fps)
+    if fps * period_s < MIN_FRAMES_PER_BREATH:
+        raise InputError(field, f"be at least {MIN_FRAMES_PER_BREATH / period_s:g} frames/s, so a breath of "
+                                f"{style_name} ({period_s:g} s) spans {MIN_FRAMES_PER_BREATH} frames or more", fps)
+    return float(fps)
 
 
 def shape_text(shape: tuple) -> str:
@@ -297,7 +341,7 @@ def vector(table: Mapping[str, Any], key: str, prefix: str, length: int, default
     if value is _ABSENT:
         return default
     if (not isinstance(value, (list, tuple)) or len(value) != length
-            or not all(is_number(v) and math.isfinite(float(v)) for v in value)):
+            or not all(is_finite_number(v) for v in value)):
         raise InputError(field, f"be a list of {length} finite numbers", value)
     return tuple(float(v) for v in value)
 
@@ -351,12 +395,31 @@ def no_unknown_keys(table: Mapping[str, Any], prefix: str, known: set[str]) -> N
 
 
 def plain(obj: Any) -> Any:
-    """Deep-copy a parsed TOML mapping into plain dicts and lists (JSON-able, comparable by content)."""
-    if isinstance(obj, Mapping):
-        return {str(k): plain(x) for k, x in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [plain(x) for x in obj]
-    return obj
+    """Deep-copy a parsed TOML mapping into plain dicts and lists (JSON-able, comparable by content).
+
+    Walks with a stack of its own, not by recursion, so a deeply nested value (a config read from
+    a file's metadata, say) cannot end in a RecursionError.
+    """
+    def empty(x: Any) -> Any:
+        return {} if isinstance(x, Mapping) else [] if isinstance(x, (list, tuple)) else None
+
+    root = empty(obj)
+    if root is None:
+        return obj
+    stack = [(obj, root)]
+    while stack:
+        source, target = stack.pop()
+        for key, value in (source.items() if isinstance(source, Mapping) else enumerate(source)):
+            copy = empty(value)
+            if copy is None:
+                copy = value
+            else:
+                stack.append((value, copy))
+            if isinstance(target, dict):
+                target[str(key)] = copy
+            else:
+                target.append(copy)
+    return root
 
 
 def _fmt(x: float) -> str:

@@ -20,6 +20,7 @@ import argparse
 import contextlib
 import dataclasses
 import errno
+import os
 import re
 import signal
 import sys
@@ -29,6 +30,7 @@ from typing import NoReturn, Sequence
 
 from core import validate as val
 from core.errors import EnvironmentProblem, InputError
+from core.limits import MAX_CLIP_FPS, MAX_FRAMES, MAX_LOCAL_WORKERS, MAX_SIMULATED_S, MIN_FPS
 
 from . import config
 from .logs import console
@@ -42,6 +44,7 @@ EXIT_DIVERGED = 3
 EXIT_ENVIRONMENT = 4  #: the machine refused: disk full, no permission, a folder another command is writing
 EXIT_INTERRUPTED = 130  #: 128 + SIGINT, as shells report it
 EXIT_TERMINATED = 143  #: 128 + SIGTERM
+EXIT_BROKEN_PIPE = 141  #: 128 + SIGPIPE: what a Unix tool killed by a closed pipe reports
 
 DEFAULT_STYLE = "casual"
 DEFAULT_SECONDS = 30.0  #: simulated time of a style run [s]
@@ -109,6 +112,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_TERMINATED, "terminated (SIGTERM)")
     except KeyboardInterrupt:
         return _fail(EXIT_INTERRUPTED, "interrupted")
+    except BrokenPipeError:   # the reader left (``tidal inspect x | head``): end quietly, as Unix tools do
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except OSError as err:   # the disk or the file system, not tidal: full, read-only, no permission
         return _fail(EXIT_ENVIRONMENT, _environment_message(err))
     except MemoryError:
@@ -275,9 +282,11 @@ def _add_simulation_flags(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_STYLE})")
     parser.add_argument("--seconds", type=float, default=None, metavar="S",
                         help=f"simulated time after warm-up [s] (default {DEFAULT_SECONDS:g}; "
-                             f"{DEFAULT_IMPACT_SECONDS:g} for --scenario impact)")
+                             f"{DEFAULT_IMPACT_SECONDS:g} for --scenario impact; at most {MAX_SIMULATED_S:g} "
+                             f"with the warm-up, and {MAX_FRAMES} frames)")
     parser.add_argument("--fps", type=float, default=DEFAULT_FPS, metavar="N",
-                        help=f"recorded frames per second (default {DEFAULT_FPS:g})")
+                        help=f"recorded frames per second (default {DEFAULT_FPS:g}; at least {MIN_FPS:g}, "
+                             "dividing the simulation's step rate)")
     parser.add_argument("--warmup", type=float, default=None, metavar="S",
                         help="simulated settling time before recording starts [s] "
                              "(default: the simulation's own)")
@@ -343,7 +352,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .executors import LocalExecutor
-    from .plans import check_simulation, with_baseline
+    from .plans import check_scenario, check_simulation, with_baseline
     from .stages import RunConfig, task
 
     seconds, fps, warmup = _simulation_values(args, DEFAULT_IMPACT_SECONDS if args.scenario else DEFAULT_SECONDS)
@@ -351,12 +360,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     executor = LocalExecutor(cache=False, progress=not args.quiet)
     if args.scenario:
         cfg = RunConfig(anatomy=config.load_anatomy(args.anatomy, anatomy_sets), seconds=seconds)
+        check_scenario(cfg.anatomy, seconds)
         executor.run([task(args.scenario, Path(args.out) if args.out else DEFAULT_OUT_ROOT / args.scenario, cfg)])
         return EXIT_OK
     cfg = with_baseline(RunConfig(style=config.load_style(args.style, style_sets),
                                   anatomy=config.load_anatomy(args.anatomy, anatomy_sets),
                                   seconds=seconds, fps=fps, warmup=warmup))
-    check_simulation(cfg.style, cfg.anatomy, seconds, fps)
+    check_simulation(cfg.style, cfg.anatomy, seconds, fps, warmup)
     executor.run([task("simulate", Path(args.out) if args.out else DEFAULT_OUT_ROOT / _folder_name(cfg.style.name),
                        cfg)])
     return EXIT_OK
@@ -370,10 +380,16 @@ def _cmd_skin(args: argparse.Namespace) -> int:
     for item in args.sets:
         config.parse_override(item)
     sets = list(args.sets)
-    if args.fps is not None:
+    if args.fps is not None:   # the skin config's offsets.fps, checked by its rules and named by the flag
         sets.append(f"offsets.fps={val.positive('--fps', args.fps)!r}")
-    cfg = RunConfig(skin=config.load_skin_config(args.skin_config, sets))
-    check_skin_input(args.recording)
+    try:
+        # alone in --set here, the skin's keys are named without the skin. that tidal run needs
+        cfg = RunConfig(skin=config.load_skin_config(args.skin_config, sets, prefix=""))
+        check_skin_input(args.recording, cfg.skin)
+    except InputError as err:
+        if args.fps is not None and err.field == "offsets.fps":
+            raise err.renamed("--fps") from None
+        raise
     out = Path(args.out) if args.out else Path(args.recording).parent
     # all or nothing: a skin refused half-way (a fold, say) leaves no file
     LocalExecutor(cache=False, together=True, progress=not args.quiet).run(skin_plan(args.recording, out, cfg))
@@ -401,7 +417,7 @@ def _cmd_apply(args: argparse.Namespace) -> int:
     from .plans import apply_plan, check_apply_inputs
     from .stages import RUN_LOG_FILE, ApplyOptions, RunConfig
 
-    options = ApplyOptions(fps=val.positive("--fps", args.fps),
+    options = ApplyOptions(fps=val.check_number("--fps", args.fps, lo=MIN_FPS, hi=MAX_CLIP_FPS),
                            formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
                            usd_binary=args.usd_binary)
     files = {}
@@ -446,14 +462,13 @@ def _cmd_library(args: argparse.Namespace) -> int:
     """Every run of a library spec on a Dask cluster; exit 0 when all succeeded, else 3 (only
     divergences) or 2, with one line naming the failed runs."""
     import logging
-    import os
 
     from . import library
 
     if (args.spec is None) == (args.preset is None):
         raise InputError("spec", "be given, or --preset instead (not both)", args.spec or args.preset)
-    if args.workers is not None and args.workers < 1:
-        raise InputError("--workers", "be at least 1", args.workers)
+    if args.workers is not None and not 1 <= args.workers <= MAX_LOCAL_WORKERS:
+        raise InputError("--workers", f"be in [1, {MAX_LOCAL_WORKERS}]", args.workers)
     spec = library.load_spec(args.spec, args.preset)
     name = args.preset or _folder_name(Path(args.spec).stem)
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / "library" / name

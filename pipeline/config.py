@@ -3,19 +3,20 @@
 Presets live in the ``configs`` package as package data and are read through
 ``importlib.resources``, so they are found the same way from a checkout and from an installed
 wheel. A user's own TOML file can be anywhere. Every problem with a file or a value becomes a
-single-line :class:`~sim.validate.InputError` naming the field, the rule and the value.
+single-line :class:`~core.errors.InputError` naming the field, the rule and the value.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import re
-import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Mapping
 
 from core.errors import InputError
-from core.toml import load_toml  # noqa: F401  (part of this module's interface)
+from core.limits import MAX_TOML_DEPTH
+from core.toml import load_toml, parse_toml, toml_depth  # load_toml: part of this module's interface
 from sim.control import BreathStyle
 
 if TYPE_CHECKING:  # sim.anatomy is imported only when an anatomy is loaded
@@ -64,13 +65,31 @@ def load_style_mapping(name_or_path: str) -> tuple[dict[str, Any], str]:
     return load_toml(resource, "style"), name_or_path
 
 
-def load_style(name_or_path: str, overrides: Iterable[str] = ()) -> BreathStyle:
+def load_style(name_or_path: str, overrides: Iterable[str] = (), prefix: str = STYLE_PREFIX) -> BreathStyle:
     """Load and validate a breath style: a preset name (``casual``) or a path ending in ``.toml``.
 
-    ``overrides`` are ``key.sub=value`` strings applied to the style table before validation.
+    Parameters
+    ----------
+    name_or_path : str
+        A preset name or a style TOML path.
+    overrides : iterable of str
+        ``key.sub=value`` strings applied to the style table before validation (without ``prefix``).
+    prefix : str
+        Put before every field a message names, so it reads as the user writes it in ``--set``
+        (``style.diaphragm.r``); ``""`` for callers that name fields their own way (a library spec).
+
+    Returns
+    -------
+    BreathStyle
+
+    Raises
+    ------
+    InputError
+        An unknown preset, a bad file, a bad override or a value breaking the style's rules.
     """
     data, default_name = load_style_mapping(name_or_path)
-    return BreathStyle.from_mapping(apply_overrides(data, list(overrides)), default_name)
+    with _fields_prefixed(prefix):
+        return BreathStyle.from_mapping(apply_overrides(data, list(overrides), prefix), default_name)
 
 
 def _style_rule() -> str:
@@ -84,7 +103,13 @@ def _style_rule() -> str:
 def load_anatomy(path: str | Path | None = None, overrides: Iterable[str] = ()) -> AnatomyConfig:
     """Load and validate an anatomy config; ``None`` means the shipped adult (``DEFAULT_ANATOMY_FILE``).
 
-    ``overrides`` are ``key.sub=value`` strings applied before validation.
+    ``overrides`` are ``key.sub=value`` strings applied before validation. Fields are named without
+    a prefix (``muscles.intercostals.kpe``), as ``--set`` takes them.
+
+    Raises
+    ------
+    InputError
+        A bad file, a bad override or a value breaking the anatomy's rules.
     """
     # Imported here so commands that never build a torso do not pay for (or depend on) it.
     from sim.anatomy import AnatomyConfig
@@ -100,15 +125,48 @@ SKIN_PACKAGE = "configs"
 DEFAULT_SKIN_FILE = "skin.toml"
 
 
-def load_skin_config(path: str | Path | None = None, overrides: Iterable[str] = ()):
-    """Load and validate a skin config (``None``: the shipped ``configs/skin.toml``)."""
+def load_skin_config(path: str | Path | None = None, overrides: Iterable[str] = (), prefix: str = "skin."):
+    """Load and validate a skin config (``None``: the shipped ``configs/skin.toml``).
+
+    Parameters
+    ----------
+    path : str, Path or None
+        A skin TOML file.
+    overrides : iterable of str
+        ``key.sub=value`` strings applied before validation (without ``prefix``).
+    prefix : str
+        Put before every field a message names: ``skin.`` where the skin's keys share ``--set``
+        with others (``tidal run --set skin.fat.thickness=6``), ``""`` where they are alone
+        (``tidal skin --set fat.thickness=6``).
+
+    Returns
+    -------
+    skinning.stage.SkinConfig
+
+    Raises
+    ------
+    InputError
+        A bad file, a bad override or a value breaking the skin config's rules.
+    """
     from skinning.stage import SkinConfig
 
     if path is None:
         data = load_toml(resources.files(SKIN_PACKAGE).joinpath(DEFAULT_SKIN_FILE), "skin config")
     else:
         data = load_toml(path, "skin config")
-    return SkinConfig.from_mapping(apply_overrides(data, list(overrides)))
+    with _fields_prefixed(prefix):
+        return SkinConfig.from_mapping(apply_overrides(data, list(overrides), prefix))
+
+
+@contextlib.contextmanager
+def _fields_prefixed(prefix: str) -> Iterator[None]:
+    """Inside it, a config's InputError names its field with ``prefix`` (``bogus`` → ``skin.bogus``)."""
+    try:
+        yield
+    except InputError as err:
+        if not prefix or err.field.startswith("--set "):   # an override's message names the key as given
+            raise
+        raise err.renamed(prefix + err.field) from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,37 +207,84 @@ def split_skin_overrides(sets: Iterable[str]) -> tuple[list[str], list[str]]:
 def parse_override(item: str) -> tuple[list[str], Any]:
     """Split ``key.sub=value`` into its key path and its value parsed as a TOML value.
 
-    Strings must be quoted as in TOML (``diaphragm.waveform="sine"``). Raises InputError.
+    Strings must be quoted as in TOML (``diaphragm.waveform="sine"``).
+
+    Raises
+    ------
+    InputError
+        Not ``KEY=VALUE``, a value that is not one TOML value, or a key and value nesting tables and
+        arrays deeper than ``MAX_TOML_DEPTH`` (field ``--set`` or ``--set <key>``).
     """
     key, sep, text = item.partition("=")
     key = key.strip()
     parts = key.split(".")
     if not sep or not key or not all(_KEY_PART.match(part) for part in parts):
         raise InputError("--set", "be KEY=VALUE with a dotted KEY (muscles.intercostals.kpe=5)", item)
+    field, shown = f"--set {key}", _cut(text)
+    if len(parts) > MAX_TOML_DEPTH:   # checked before the value is parsed: the key alone nests too deep
+        raise InputError(f"--set {_cut(key)}", f"nest tables at most {MAX_TOML_DEPTH} levels deep",
+                         f"{len(parts)} key parts")
     try:
-        value = tomllib.loads(f"value = {text.strip()}")["value"]
-    except tomllib.TOMLDecodeError:
-        raise InputError(f"--set {key}", "have a TOML value (numbers, true/false, \"quoted text\", "
-                                          "[lists])", text) from None
-    return parts, value
+        parsed = parse_toml(f"value = {text.strip()}", field, shown)
+    except InputError as err:
+        if err.rule.startswith("nest "):
+            raise err.renamed(field) from None
+        raise InputError(field, _VALUE_RULE, shown) from None
+    if list(parsed) != ["value"]:   # "1\nother = 2": more than the one value
+        raise InputError(field, _VALUE_RULE, shown)
+    if len(parts) - 1 + toml_depth(parsed) > MAX_TOML_DEPTH:
+        raise InputError(field, f"nest tables and arrays at most {MAX_TOML_DEPTH} levels deep, key and value "
+                                "together", shown)
+    return parts, parsed["value"]
 
 
-def apply_overrides(data: Mapping[str, Any], sets: list[str]) -> dict[str, Any]:
+_VALUE_RULE = 'have a TOML value (numbers, true/false, "quoted text", [lists])'
+_SHOWN_CHARS = 60   # a long value is cut in messages, so the one line stays readable
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "..."
+
+
+def apply_overrides(data: Mapping[str, Any], sets: list[str], prefix: str = "") -> dict[str, Any]:
     """A deep copy of ``data`` with each ``key.sub=value`` in ``sets`` applied in order.
 
     Missing tables along the key path are created (the config's own validation then rejects
     keys it does not know); a path through a value that is not a table raises InputError.
+
+    Parameters
+    ----------
+    data : mapping
+        A parsed config, nested at most ``MAX_TOML_DEPTH`` deep (as ``load_toml`` returns them).
+    sets : list of str
+        ``key.sub=value`` strings.
+    prefix : str
+        What the user wrote before each key (``style.``), for the messages.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    InputError
+        A malformed override (field ``--set <prefix><key>``).
     """
     result = copy.deepcopy(dict(data))
     for item in sets:
-        parts, value = parse_override(item)
+        try:
+            parts, value = parse_override(item)
+        except InputError as err:
+            if prefix and err.field.startswith("--set "):
+                raise err.renamed(f"--set {prefix}{err.field[len('--set '):]}") from None
+            raise
         table = result
         for depth, part in enumerate(parts[:-1]):
             child = table.setdefault(part, {})
             if not isinstance(child, dict):
-                prefix = ".".join(parts[:depth + 1])
-                raise InputError(f"--set {'.'.join(parts)}",
-                                  f"name a key inside tables, but {prefix} is not a table", child)
+                where = prefix + ".".join(parts[:depth + 1])
+                raise InputError(f"--set {prefix}{'.'.join(parts)}",
+                                 f"name a key inside tables, but {where} is not a table", child)
             table = child
         table[parts[-1]] = value
     return result

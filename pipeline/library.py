@@ -28,8 +28,10 @@ and the client reads only the small ``metrics.json`` and ``skin_metrics.json`` a
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import json
+import math
 import os
 import re
 import sys
@@ -39,6 +41,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from core.errors import InputError
+from core.limits import MAX_LIBRARY_RUNS
+from core.validate import is_finite_number
+from sim.control import MAX_NAME_CHARS
 
 from . import config as cfg_io
 from .outputs import replace_text
@@ -189,11 +194,12 @@ def _values(spec: Any, where: str) -> list:
         if set(spec) != {"start", "stop", "count"}:
             raise InputError(where, "be a list of values or a table {start, stop, count}", spec)
         start, stop, count = spec["start"], spec["stop"], spec["count"]
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise InputError(where + ".count", "be a whole number >= 1", count)
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_LIBRARY_RUNS:
+            # bounded before the values are made: a count of 10**12 would fill the memory
+            raise InputError(where + ".count", f"be a whole number in [1, {MAX_LIBRARY_RUNS}]", count)
         for key, value in (("start", start), ("stop", stop)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InputError(f"{where}.{key}", "be a number", value)
+            if not is_finite_number(value):
+                raise InputError(f"{where}.{key}", "be a finite number", value)
         if count == 1:
             return [float(start)]
         return [float(start) + (float(stop) - float(start)) * i / (count - 1) for i in range(count)]
@@ -202,6 +208,8 @@ def _values(spec: Any, where: str) -> list:
     for value in spec:
         if isinstance(value, (dict, list)):
             raise InputError(where, "hold numbers, strings or booleans", value)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not is_finite_number(value):
+            raise InputError(where, "hold finite numbers", value)
     return list(spec)
 
 
@@ -261,7 +269,7 @@ def _toml_value(value: Any) -> str:
 
 def _entry_stages(entry: Mapping[str, Any], where: str) -> tuple[str, ...]:
     stages = entry.get("stages", ["volume"])
-    if not isinstance(stages, list) or tuple(stages) not in STAGE_SETS:
+    if not isinstance(stages, list) or not all(isinstance(x, str) for x in stages) or tuple(stages) not in STAGE_SETS:
         raise InputError(where + ".stages", 'be ["volume"], ["clip"] or ["clip", "export"]', stages)
     return STAGE_SETS[tuple(stages)]
 
@@ -270,8 +278,9 @@ def _number(entry: Mapping[str, Any], key: str, where: str, default: float | Non
     value = entry.get(key, default)
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0 or (value == 0 and not zero_ok):
-        raise InputError(f"{where}.{key}", "be a non-negative number" if zero_ok else "be a positive number", value)
+    if not is_finite_number(value) or value < 0 or (value == 0 and not zero_ok):
+        raise InputError(f"{where}.{key}", "be a non-negative finite number" if zero_ok
+                         else "be a positive finite number", value)
     return float(value)
 
 
@@ -319,6 +328,7 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
     anatomies: dict = {}
     skin = None
     runs: list[LibraryRun] = []
+    total_runs = 0
     names: set[str] = set()
     clip_names: set[str] = set()
     for index, entry in enumerate(entries):
@@ -343,19 +353,25 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
         warmup = _number(entry, "warmup", where, None, zero_ok=True)
         axes = _axes(entry, where)
         try:
-            base = cfg_io.load_style(source)
+            base = cfg_io.load_style(source, prefix="")
         except InputError as err:
             raise err.renamed(f"{where}.{source_key}") if err.field == "style" else \
                 err.renamed(f"{where}.{source_key} {err.field}") from None
         entry_name = entry.get("name", base.name)
         if not isinstance(entry_name, str) or not entry_name.strip():
             raise InputError(f"{where}.name", "be a non-empty string", entry_name)
+        if len(entry_name) > MAX_NAME_CHARS:   # it names a folder, and a file name is at most 255 bytes
+            raise InputError(f"{where}.name", f"be at most {MAX_NAME_CHARS} characters", entry_name[:60] + "...")
         if "base" in entry and "name" not in entry:
             raise InputError(f"{where}.name", "be given for a grid entry", None)
         folder_name = _safe(entry_name)
         if folder_name in names:
             raise InputError(f"{where}.name", "differ from every other entry's (as a folder name)", entry_name)
         names.add(folder_name)
+        total_runs += math.prod(len(values) for _, _, values in axes)
+        if total_runs > MAX_LIBRARY_RUNS:   # counted before the product is made
+            raise InputError(f"{where}.grid" if "grid" in entry else f"{where}.zip",
+                             f"make at most {MAX_LIBRARY_RUNS} runs in all, this entry's included", total_runs)
         combos = list(itertools.product(*[values for _, _, values in axes])) if axes else [()]
         run_names: set[str] = set()
         for combo in combos:
@@ -374,11 +390,14 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
                         style_sets.append(f"{key}={_toml_value(value)}")
                 parts.append(f"{label}-{_format(values[0])}")
             run_name = _safe("_".join(parts)) if parts else folder_name
+            if len(run_name) > MAX_NAME_CHARS:   # many axes or long values: a folder name stays short
+                digest = hashlib.sha1(run_name.encode()).hexdigest()[:8]
+                run_name = f"{run_name[:MAX_NAME_CHARS - 9]}-{digest}"
             if run_name in run_names:
                 run_name = f"{run_name}-{len(run_names)}"
             run_names.add(run_name)
             try:
-                style = cfg_io.load_style(source, style_sets)
+                style = cfg_io.load_style(source, style_sets, prefix="")   # named below by the spec's key
                 if axes:   # each run its own name: the style's name is in its metrics and clip
                     style = dataclasses.replace(style, name=f"{base.name}-{run_name}")
                 key = tuple(anatomy_sets)
@@ -391,9 +410,9 @@ def expand(spec: Mapping[str, Any], out: str | Path) -> Library:
                 if len(stages) > 1:
                     check_run(config)
                 else:
-                    check_simulation(config.style, config.anatomy, seconds, fps)
+                    check_simulation(config.style, config.anatomy, seconds, fps, warmup)
             except InputError as err:
-                if err.field in ("seconds", "fps"):
+                if err.field in ("seconds", "fps", "warmup"):
                     raise err.renamed(f"{where}.{err.field}") from None
                 raise _renamed(err, where, axes) from None
             folder = out / RUNS_FOLDER / folder_name / run_name

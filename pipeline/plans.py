@@ -12,13 +12,7 @@ from typing import Any
 
 from core import validate as val
 from core.errors import InputError
-from core.limits import (
-    MAX_FRAMES,
-    MAX_SIMULATED_S,
-    MAX_SIMULATION_STEPS,
-    MIN_FPS,
-    MIN_FRAMES_PER_BREATH,
-)
+from core.limits import MAX_FRAMES, MAX_SIMULATED_S, MAX_SIMULATION_STEPS
 
 from .config import SKIN_PREFIX
 from .logs import run_log, stage_logger
@@ -35,6 +29,7 @@ from .stages import (
 )
 
 _UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")  # as the command line names a style's folder
+_IMPACT_FPS = 60.0   #: the impact scenario's sampling rate (sim.scenarios.run_impact's default, the stage's)
 
 
 def check_simulation(style: Any, anatomy: Any, seconds: float, fps: float, warmup: float | None = None) -> None:
@@ -66,15 +61,15 @@ def check_simulation(style: Any, anatomy: Any, seconds: float, fps: float, warmu
     warmup_s = default_warmup(style) if warmup is None else val.non_negative("warmup", warmup)
     timestep = float(anatomy.data["timestep"])
     rate = 1.0 / timestep
-    _check_breath_frames("fps", fps, style)
+    val.check_breath_rate("fps", fps, style.period_s, style.name)
     if fps > rate or steps_per_frame(timestep, fps) is None:
         raise InputError("fps", f"divide the simulation's step rate of {rate:g} Hz (e.g. 30, 60, 120)", fps)
     if seconds + 1e-9 < style.period_s:
         raise InputError("seconds", f"cover at least one breath of {style.name} ({style.period_s:g} s)", seconds)
     if seconds + warmup_s > MAX_SIMULATED_S:
         field, value = ("warmup", warmup) if warmup is not None and seconds <= MAX_SIMULATED_S else ("seconds", seconds)
-        raise InputError(field, f"keep the simulated time at most {MAX_SIMULATED_S:g} s, the warm-up of "
-                                f"{warmup_s:g} s included", value)
+        raise InputError(field, f"keep the simulated time at most {MAX_SIMULATED_S:g} s ({seconds:g} s recorded "
+                                f"after a warm-up of {warmup_s:g} s)", value)
     _check_budget(seconds + warmup_s, timestep, seconds, fps)
 
 
@@ -90,24 +85,27 @@ def check_scenario(anatomy: Any, seconds: float) -> None:
     Raises
     ------
     InputError
-        Field ``seconds`` or ``timestep``.
+        Field ``seconds`` (too short to see the ball land, or too long), ``gravity`` (none: the ball
+        would never fall) or ``timestep``.
     """
-    from sim.scenarios import SETTLE_S
+    import math
+
+    from sim.scenarios import BALL_DROP_HEIGHT, SETTLE_S
 
     seconds = val.positive("seconds", seconds)
+    gravity = float(anatomy.data["gravity"])
+    if gravity <= 0:
+        raise InputError("gravity", "be positive for the impact scenario (the ball falls under it)", gravity)
+    # the ball's fall onto the belly, and a sample after it (the run's result is measured on samples)
+    shortest = math.sqrt(2.0 * BALL_DROP_HEIGHT / gravity) + 1.0 / _IMPACT_FPS
+    if seconds < shortest:
+        raise InputError("seconds", f"be at least {shortest:.3g} s for the impact scenario, so the ball lands "
+                                    f"({BALL_DROP_HEIGHT:g} m at {gravity:g} m/s^2) and is sampled", seconds)
     if seconds + SETTLE_S > MAX_SIMULATED_S:
         raise InputError("seconds", f"keep the simulated time at most {MAX_SIMULATED_S:g} s, the {SETTLE_S:g} s "
                                     "of rest before the ball's release included", seconds)
     # its samples (60 a second) stay inside MAX_FRAMES once the time does; its steps may not
     _check_budget(seconds + SETTLE_S, float(anatomy.data["timestep"]))
-
-
-def _check_breath_frames(field: str, fps: float, style: Any) -> None:
-    """A rate of at least MIN_FPS that gives a breath of ``style`` MIN_FRAMES_PER_BREATH frames."""
-    need = max(MIN_FPS, MIN_FRAMES_PER_BREATH / style.period_s)
-    if fps < need:
-        raise InputError(field, f"be at least {need:g} frames/s, so a breath of {style.name} ({style.period_s:g} s) "
-                                f"spans {MIN_FRAMES_PER_BREATH} frames or more", fps)
 
 
 def _check_budget(total_s: float, timestep: float, recorded_s: float = 0.0, fps: float = 0.0) -> None:

@@ -83,6 +83,9 @@ class AnatomyConfig:
         inertia = v.vector(spine, "inertia", "spine", 3)
         if min(inertia) <= 0:
             raise InputError("spine.inertia", "be positive", list(inertia))
+        if 2.0 * max(inertia) > sum(inertia):   # a rigid body's principal moments: each at most the other two's sum
+            raise InputError("spine.inertia", "be the principal moments of a rigid body (each at most the sum of "
+                                              "the other two)", list(inertia))
         for key in ("ground_stiffness", "ground_damping", "ground_rot_stiffness", "ground_rot_damping"):
             v.number(spine, key, "spine", lo=0.0)
         ribs = v.sub_table(data, "ribs", "")

@@ -27,6 +27,8 @@ PASSIVE = -1  #: channel index of an element that is never activated
 
 R_MIN_OPEN, R_MAX = 0.0, 1.5  #: allowed contraction ratios: r in (0, 1.5]
 WAVEFORMS = ("step", "sine")
+#: A style's name names its output folder (``out/<name>``), and a file name is at most 255 bytes.
+MAX_NAME_CHARS = 200
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,10 @@ class BreathStyle:
         name = data.get("name", default_name)
         if not isinstance(name, str) or not name.strip():
             raise InputError("name", "be a non-empty string", name)
+        if len(name) > MAX_NAME_CHARS or not name.isprintable():
+            raise InputError("name", f"be at most {MAX_NAME_CHARS} printable characters (no tabs, newlines or "
+                                     "control characters)", name[:MAX_NAME_CHARS] + ("..." if len(name) > MAX_NAME_CHARS
+                                                                                    else ""))
         description = data.get("description", "")
         if not isinstance(description, str):
             raise InputError("description", "be a string", description)
@@ -248,10 +254,11 @@ class BreathStyle:
         return a, r
 
 
-def first_order_activation(command: np.ndarray, dt: float, rise_s: float, fall_s: float) -> np.ndarray:
+def first_order_activation(command: np.ndarray, dt: float, rise_s: float, fall_s: float,
+                           state: np.ndarray | None = None) -> np.ndarray:
     """Filter commands through da/dt = (u - a) / tau, exactly for piecewise-constant u.
 
-    tau = rise_s when u > a, fall_s otherwise; a starts at 0.
+    tau = rise_s when u > a, fall_s otherwise; a starts at 0, or at ``state``.
 
     Parameters
     ----------
@@ -261,6 +268,9 @@ def first_order_activation(command: np.ndarray, dt: float, rise_s: float, fall_s
         Step between rows.
     rise_s, fall_s : float [s]
         Time constants (0 = follow the command at once).
+    state : (C,) float64, optional
+        The activations before the first row, replaced in place by those after the last, so a long
+        run can be filtered block by block with the same bits as in one call.
 
     Returns
     -------
@@ -269,16 +279,18 @@ def first_order_activation(command: np.ndarray, dt: float, rise_s: float, fall_s
     """
     k_rise = 1.0 - math.exp(-dt / rise_s) if rise_s > 0 else 1.0
     k_fall = 1.0 - math.exp(-dt / fall_s) if fall_s > 0 else 1.0
-    return _filter(np.ascontiguousarray(command, dtype=np.float64), k_rise, k_fall)
+    command = np.ascontiguousarray(command, dtype=np.float64)
+    return _filter(command, k_rise, k_fall, np.zeros(command.shape[1]) if state is None else state)
 
 
 @njit(cache=True)
-def _filter(command, k_rise, k_fall):
+def _filter(command, k_rise, k_fall, state):
     out = np.empty_like(command)
     for c in range(command.shape[1]):
-        a = 0.0
+        a = state[c]
         for n in range(command.shape[0]):
             u = command[n, c]
             a += (u - a) * (k_rise if u > a else k_fall)
             out[n, c] = a
+        state[c] = a
     return out

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from core.npz import load_dataclass, save_dataclass
+from core.errors import InputError
+from core.npz import POSITIVE, flags, floats, load_dataclass, names, save_dataclass, stored, triangles
 
 RECORDING_FORMAT = "tidal.recording/2"  #: 2: the face labels the skin needs
 
@@ -19,7 +20,9 @@ RECORDING_FORMAT = "tidal.recording/2"  #: 2: the face labels the skin needs
 class Recording:
     """One simulated run, sampled at ``fps`` frames per second after warm-up.
 
-    F frames, N thorax vertices, M thorax faces, G gut vertices, K gut faces, B rigid bodies, L landmarks.
+    F frames, N thorax vertices, M thorax faces, G gut vertices, K gut faces, B rigid bodies, L landmarks;
+    tidal's recordings hold R = 20 rib angles and C = 4 control channels (the loader asks only that
+    the arrays agree).
 
     Attributes
     ----------
@@ -35,7 +38,7 @@ class Recording:
     gut_dome_faces : (K,) bool
         Face labels for the skin (``TorsoModel.face_labels``: rigid on the spine, the lung cavity's
         floor, the diaphragm dome), so skinning never rebuilds the torso.
-    rib_angles_deg : (F, 20) float64 [deg]
+    rib_angles_deg : (F, R) float64 [deg]
         Rotation of each rib about its joint from its rest pose (left ribs 1..10 then right ribs 1..10).
     body_names : tuple of str
     body_positions : (F, B, 3) float64 [m]
@@ -44,7 +47,7 @@ class Recording:
     landmark_names : tuple of str
     landmarks : (F, L, 3) float64 [m]
         Surface points named in ``landmark_names``.
-    activation, contraction : (F, 4) float64
+    activation, contraction : (F, C) float64
         a(t) and r(t) of the control channels.
     meta : dict
         JSON-able run description.
@@ -52,25 +55,26 @@ class Recording:
         Wall-clock timings of the run that made it [s]; not saved.
     """
 
-    fps: float
-    time: np.ndarray
-    lung_volume_l: np.ndarray
-    gut_volume_l: np.ndarray
-    thorax_vertices: np.ndarray
-    thorax_faces: np.ndarray
-    gut_vertices: np.ndarray
-    gut_faces: np.ndarray
-    thorax_spine_faces: np.ndarray
-    thorax_floor_faces: np.ndarray
-    gut_dome_faces: np.ndarray
-    rib_angles_deg: np.ndarray
-    body_names: tuple[str, ...]
-    body_positions: np.ndarray
-    body_quaternions: np.ndarray
-    landmark_names: tuple[str, ...]
-    landmarks: np.ndarray
-    activation: np.ndarray
-    contraction: np.ndarray
+    # what each saved array holds (core.npz.Member): letters are sizes every array naming them shares
+    fps: float = stored(POSITIVE)
+    time: np.ndarray = stored(floats("F"))
+    lung_volume_l: np.ndarray = stored(floats("F"))
+    gut_volume_l: np.ndarray = stored(floats("F"))
+    thorax_vertices: np.ndarray = stored(floats("F", "N", 3, dtype=np.float32))
+    thorax_faces: np.ndarray = stored(triangles("N", "M"))
+    gut_vertices: np.ndarray = stored(floats("F", "G", 3, dtype=np.float32))
+    gut_faces: np.ndarray = stored(triangles("G", "K"))
+    thorax_spine_faces: np.ndarray = stored(flags("M"))
+    thorax_floor_faces: np.ndarray = stored(flags("M"))
+    gut_dome_faces: np.ndarray = stored(flags("K"))
+    rib_angles_deg: np.ndarray = stored(floats("F", "R"))
+    body_names: tuple[str, ...] = stored(names("B"))
+    body_positions: np.ndarray = stored(floats("F", "B", 3))
+    body_quaternions: np.ndarray = stored(floats("F", "B", 4))
+    landmark_names: tuple[str, ...] = stored(names("L"))
+    landmarks: np.ndarray = stored(floats("F", "L", 3))
+    activation: np.ndarray = stored(floats("F", "C"))
+    contraction: np.ndarray = stored(floats("F", "C"))
     meta: dict = field(default_factory=dict)
     #: wall-clock timings of the run that made it [s]; not saved, so equal runs save equal bytes
     timing: dict = field(default_factory=dict, compare=False, metadata={"saved": False})
@@ -85,12 +89,29 @@ class Recording:
         save_dataclass(self, path, RECORDING_FORMAT)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "Recording":
-        """Read a recording written by ``save_npz``.
+    def load_npz(cls, path: str | Path, field: str = "recording") -> "Recording":
+        """Read a recording written by ``save_npz``, checking every array (``core.npz``).
+
+        Parameters
+        ----------
+        path : str or Path
+        field : str
+            Names the file in messages; an array's problems are said of ``<field>.<array>``.
 
         Raises
         ------
-        ValueError
-            The file is not a tidal recording of this format.
+        InputError
+            The file is damaged or not a tidal recording of this format, or an array's kind, shape,
+            values or sizes disagree with the attributes above (vertex counts with the faces, every
+            per-frame array with ``time``); ``time`` must increase and ``meta.style`` be an object.
         """
-        return load_dataclass(cls, path, RECORDING_FORMAT)
+        recording = load_dataclass(cls, path, RECORDING_FORMAT, field)
+        steps = np.diff(recording.time)
+        if np.any(steps <= 0):   # the frames are played and interpolated in time order
+            k = int(np.argmax(steps <= 0))
+            raise InputError(f"{field}.time", "increase from each frame to the next",
+                             (float(recording.time[k]), float(recording.time[k + 1])))
+        style = recording.meta.get("style")
+        if style is not None and not isinstance(style, dict):
+            raise InputError(f"{field}.meta.style", "be a JSON object (the breath style)", type(style).__name__)
+        return recording

@@ -22,7 +22,7 @@ from numba import njit
 from core.errors import InputError
 from core.geometry import icosphere
 from core.geometry import signed_volume as _volume
-from core.npz import read_npz, require, write_npz
+from core.npz import JSON_OBJECT, check_members, floats, names, read_npz, triangles, write_npz
 from core.rotations import nlerp
 
 from .model import TorsoModel
@@ -91,24 +91,39 @@ class SecondaryRecording:
         write_npz(path, arrays, SECONDARY_FORMAT)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "SecondaryRecording":
-        """Read a file written by ``save_npz``.
+    def load_npz(cls, path: str | Path, field: str = "secondary") -> "SecondaryRecording":
+        """Read a file written by ``save_npz``, checking every array (``core.npz``).
+
+        F frames, A arm bodies; soft body ``s`` has ``N_s`` vertices and ``M_s`` faces.
+
+        Parameters
+        ----------
+        path : str or Path
+        field : str
+            Names the file in messages; an array's problems are said of ``<field>.<array>``.
 
         Raises
         ------
-        ValueError
-            Naming what is wrong when it is not one.
+        InputError
+            The file is damaged or not a tidal secondary layer of this format, or an array's kind,
+            shape or values disagree with the attributes above.
         """
-        data = read_npz(path, SECONDARY_FORMAT)
-
-        def need(name: str) -> np.ndarray:
-            return require(data, name, path)
-
-        meshes = {str(n): (need(f"mesh_{n}_vertices"), need(f"mesh_{n}_faces")) for n in need("mesh_names")}
-        return cls(time=need("time"), meshes=meshes,
-                   arm_body_names=tuple(str(n) for n in need("arm_body_names")),
-                   arm_positions=need("arm_positions"), arm_quaternions=need("arm_quaternions"),
-                   volume_error_max=json.loads(str(need("volume_error_max_json"))))
+        data = read_npz(path, SECONDARY_FORMAT, field)
+        mesh_names = check_members(data, {"mesh_names": names("S")}, field, path)["mesh_names"]
+        members = {"time": floats("F"), "arm_body_names": names("A"), "arm_positions": floats("F", "A", 3),
+                   "arm_quaternions": floats("F", "A", 4), "volume_error_max": JSON_OBJECT}
+        for i, name in enumerate(dict.fromkeys(mesh_names)):   # a letter per mesh: each its own vertex count
+            members[f"mesh_{name}_vertices"] = floats("F", f"N{i}", 3, dtype=np.float32)
+            members[f"mesh_{name}_faces"] = triangles(f"N{i}", f"M{i}")
+        values = check_members(data, members, field, path)
+        errors = values["volume_error_max"]
+        bad = [k for k, e in errors.items() if not isinstance(e, (int, float)) or isinstance(e, bool)]
+        if bad:
+            raise InputError(f"{field}.volume_error_max.{bad[0]}", "be a number", errors[bad[0]])
+        meshes = {n: (values[f"mesh_{n}_vertices"], values[f"mesh_{n}_faces"]) for n in mesh_names}
+        return cls(time=values["time"], meshes=meshes, arm_body_names=values["arm_body_names"],
+                   arm_positions=values["arm_positions"], arm_quaternions=values["arm_quaternions"],
+                   volume_error_max={k: float(e) for k, e in errors.items()})
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -350,12 +365,17 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     times = recording.time
     # steps between each frame and the next, from the frames' own times (the last frame ends the run)
     frame_steps = np.maximum(1, np.round(np.diff(times) / TIMESTEP).astype(int)) if len(times) > 1 else np.ones(0, int)
+    missing = [n for n in names if n not in recording.body_names]
+    if missing:   # a recording of another torso (or an edited one): say so, not a ValueError
+        raise InputError("recording.body_names", "name every body of the torso the secondary layer follows",
+                         missing[0])
     rec_index = {n: recording.body_names.index(n) for n in names}
     settle_steps = int(round(SETTLE_S / TIMESTEP))
     out = {n: np.empty((len(times), c, 3), dtype=np.float32) for n, _, c in soft_offset}
     arm_pos = np.empty((len(times), len(arm_names), 3))
     arm_quat = np.empty((len(times), len(arm_names), 4))
     vol_err = {n: 0.0 for n, _, _ in soft_offset}
+    soft_frames = np.empty((len(times), len(soft_rest_all), 3))   # float64, for the volumes after the loop
     a_zero = np.zeros(4)
     r_one = np.ones(4)
 
@@ -408,10 +428,9 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     for k in frames:
         if not (np.isfinite(node_pos).all() and np.isfinite(d.qpos).all()):
             raise SimulationDiverged(float(times[k]), "the secondary layer", "non-finite positions")
+        soft_frames[k] = node_pos[A:]
         for n, start, count in soft_offset:
             out[n][k] = node_pos[A + start:A + start + count]
-            b = [s[0] for s in soft_offset].index(n)
-            vol_err[n] = max(vol_err[n], abs(_volume(node_pos[A:], soft_faces_list[b]) / rest_volumes[b] - 1.0))
         arm_pos[k] = d.xpos[arm_ids]
         arm_quat[k] = d.xquat[arm_ids]
         if k < len(frame_steps):
@@ -420,6 +439,11 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
                 mocap_pos[mocap_rows] = poses[s]
                 mocap_quat[mocap_rows] = turns[s]
                 step()
+    for b, (n, _, _) in enumerate(soft_offset):   # every frame's volume at once: signed_volume's arithmetic
+        faces = soft_faces_list[b]
+        corners = [soft_frames[:, faces[:, i]] for i in range(3)]
+        volumes = np.einsum("fij,fij->fi", corners[0], np.cross(corners[1], corners[2])).sum(axis=1) / 6.0
+        vol_err[n] = max(vol_err[n], float(np.max(np.abs(volumes / rest_volumes[b] - 1.0))))
     meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
     return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
                               arm_positions=arm_pos, arm_quaternions=arm_quat, volume_error_max=vol_err)

@@ -22,7 +22,7 @@ from numba import njit
 
 from core.rotations import rotation_angle_about
 
-from .control import CHANNEL_COUNT, BreathStyle
+from .control import CHANNEL_COUNT, BreathStyle, first_order_activation
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
@@ -202,44 +202,13 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
     return stop
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _filter_from(command, k_rise, k_fall, state):
-    """``sim.control.first_order_activation``'s recurrence, from ``state`` instead of from zero.
-
-    S steps, C channels.
-
-    Parameters
-    ----------
-    command : (S, C) float64
-        Commands u in [0, 1], one row per step.
-    k_rise, k_fall : float
-        The fraction of ``u - a`` closed in one step while rising (u > a) and otherwise.
-    state : (C,) float64
-        The activations before the first row; replaced by those after the last.
-
-    Returns
-    -------
-    (S, C) float64
-        Activations.
-    """
-    out = np.empty_like(command)
-    for c in range(command.shape[1]):
-        a = state[c]
-        for n in range(command.shape[0]):
-            u = command[n, c]
-            a += (u - a) * (k_rise if u > a else k_fall)
-            out[n, c] = a
-        state[c] = a
-    return out
-
-
 class StepSignals:
     """The control signals of a run's steps, made one block of steps at a time as the run reaches them.
 
     Row n of the blocks is bit for bit row n of ``style.signals_with_activation_dynamics(np.arange(steps)
     * dt, rise_s, fall_s)``: ``style.signals`` is elementwise in time, the times are the same products
-    ``n * dt``, and the activation filter (:func:`_filter_from`, with the coefficients
-    ``first_order_activation`` computes) carries its state from one block to the next. A run then holds
+    ``n * dt``, and the activation filter (``first_order_activation``) carries its state from one block
+    to the next. A run then holds
     one block of rows, not one row per step of the whole run.
 
     Parameters
@@ -259,8 +228,7 @@ class StepSignals:
         self.style, self.dt, self.steps, self.block = style, dt, steps, max(1, int(block))
         # as signals_with_activation_dynamics: no filter for a single step or without time constants
         self.filtered = steps >= 2 and (rise_s > 0 or fall_s > 0)
-        self.k_rise = 1.0 - math.exp(-dt / rise_s) if rise_s > 0 else 1.0
-        self.k_fall = 1.0 - math.exp(-dt / fall_s) if fall_s > 0 else 1.0
+        self.rise_s, self.fall_s = rise_s, fall_s
         self._state = np.zeros(CHANNEL_COUNT)
         self.start = self.stop = 0
         self._a = self._r = np.zeros((0, CHANNEL_COUNT))
@@ -291,7 +259,8 @@ class StepSignals:
         while n >= self.stop:   # the blocks in order: each filter starts where the last one ended
             self.start, self.stop = self.stop, min(self.stop + self.block, self.steps)
             u, self._r = self.style.signals(np.arange(self.start, self.stop) * self.dt)
-            self._a = _filter_from(u, self.k_rise, self.k_fall, self._state) if self.filtered else u
+            self._a = (first_order_activation(u, self.dt, self.rise_s, self.fall_s, state=self._state)
+                       if self.filtered else u)
         return self._a, self._r, self.start
 
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from core.npz import load_dataclass, save_dataclass
+from core.errors import InputError
+from core.npz import COUNT, NON_NEGATIVE, POSITIVE, floats, load_dataclass, save_dataclass, stored, triangles
 
 SKIN_FORMAT = "tidal.skin/2"
 CLIP_FORMAT = "tidal.clip/1"
@@ -42,15 +43,16 @@ class SkinFrames:
         style (its TOML mapping), fps, rows, columns, skin_config, secondary_volume_error_max.
     """
 
-    time: np.ndarray
-    frames: np.ndarray
-    normals: np.ndarray
-    tangents: np.ndarray
-    lung_volume_l: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray
-    rows: int
-    columns: int
+    # what each saved array holds (core.npz.Member): letters are sizes every array naming them shares
+    time: np.ndarray = stored(floats("F"))
+    frames: np.ndarray = stored(floats("F", "V", 3, dtype=np.float32))
+    normals: np.ndarray = stored(floats("F", "V", 3, dtype=np.float32))
+    tangents: np.ndarray = stored(floats("F", "V", 3, dtype=np.float32))
+    lung_volume_l: np.ndarray = stored(floats("F"))
+    faces: np.ndarray = stored(triangles("V"))
+    uv: np.ndarray = stored(floats("V", 2))
+    rows: int = stored(COUNT)
+    columns: int = stored(COUNT)
     meta: dict
 
     def save_npz(self, path: str | Path) -> None:
@@ -58,15 +60,27 @@ class SkinFrames:
         save_dataclass(self, path, SKIN_FORMAT)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "SkinFrames":
-        """Read a file written by ``save_npz``.
+    def load_npz(cls, path: str | Path, field: str = "skin") -> "SkinFrames":
+        """Read a file written by ``save_npz``, checking every array (``core.npz``).
+
+        Parameters
+        ----------
+        path : str or Path
+        field : str
+            Names the file in messages; an array's problems are said of ``<field>.<array>``.
 
         Raises
         ------
-        ValueError
-            The file is not a tidal skin of this format.
+        InputError
+            The file is damaged or not a tidal skin of this format, an array's kind, shape or values
+            disagree with the attributes above, or V is not ``rows x (columns + 1)``.
         """
-        return load_dataclass(cls, path, SKIN_FORMAT)
+        skin = load_dataclass(cls, path, SKIN_FORMAT, field)
+        vertices = skin.frames.shape[1]
+        if vertices != skin.rows * (skin.columns + 1):
+            raise InputError(f"{field}.frames", f"hold rows x (columns + 1) = {skin.rows * (skin.columns + 1)} "
+                                                "vertices a frame", vertices)
+        return skin
 
 
 @dataclass(frozen=True)
@@ -106,21 +120,22 @@ class BreathClip:
         split into halves).
     """
 
-    rest_points: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray
-    rest_normals: np.ndarray
-    offsets: np.ndarray
-    normal_offsets: np.ndarray
-    tangent_frames: np.ndarray
-    tangent_offsets: np.ndarray
-    basis: np.ndarray
-    weights: np.ndarray
-    basis_max_error_m: float
-    lung_volume_l: np.ndarray
-    fps: float
-    period_s: float
-    loop_seam_mm: float
+    # what each saved array holds (core.npz.Member): letters are sizes every array naming them shares
+    rest_points: np.ndarray = stored(floats("V", 3))
+    faces: np.ndarray = stored(triangles("V"))
+    uv: np.ndarray = stored(floats("V", 2))
+    rest_normals: np.ndarray = stored(floats("V", 3))
+    offsets: np.ndarray = stored(floats("F", "V", 3))
+    normal_offsets: np.ndarray = stored(floats("F", "V", 3))
+    tangent_frames: np.ndarray = stored(floats("V", 3, 3))
+    tangent_offsets: np.ndarray = stored(floats("F", "V", 3))
+    basis: np.ndarray = stored(floats("K", "V", 3))
+    weights: np.ndarray = stored(floats("F", "K"))
+    basis_max_error_m: float = stored(NON_NEGATIVE)
+    lung_volume_l: np.ndarray = stored(floats("F"))
+    fps: float = stored(POSITIVE)
+    period_s: float = stored(POSITIVE)
+    loop_seam_mm: float = stored(NON_NEGATIVE)
     meta: dict
 
     @property
@@ -133,12 +148,23 @@ class BreathClip:
         save_dataclass(self, path, CLIP_FORMAT)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "BreathClip":
-        """Read a file written by ``save_npz``.
+    def load_npz(cls, path: str | Path, field: str = "clip") -> "BreathClip":
+        """Read a file written by ``save_npz``, checking every array (``core.npz``).
+
+        Each array's kind, shape and sizes (every V, F and K the same) and finite values; how the
+        arrays agree with each other beyond their shapes (the basis bound, the style's name) is
+        ``exporters.common.check_clip``'s, which also checks clips that were never saved.
+
+        Parameters
+        ----------
+        path : str or Path
+        field : str
+            Names the file in messages; an array's problems are said of ``<field>.<array>``.
 
         Raises
         ------
-        ValueError
-            The file is not a tidal clip of this format.
+        InputError
+            The file is damaged or not a tidal clip of this format, or an array breaks the
+            attributes above.
         """
-        return load_dataclass(cls, path, CLIP_FORMAT)
+        return load_dataclass(cls, path, CLIP_FORMAT, field)

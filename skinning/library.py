@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from core.errors import InputError
-from core.npz import load_dataclass, save_dataclass
+from core.npz import COUNT, floats, integers, load_dataclass, names, save_dataclass, stored
 
 from .basis import DEFAULT_MAX_ERROR_M, as_blend_shapes, pca_basis
 from .clip import BreathClip
@@ -56,17 +56,18 @@ class SharedBasis:
         ``rest_clip`` (its name), ``max_error_bound_m``, ``styles`` (name → the clip's style name).
     """
 
-    names: tuple[str, ...]
-    frame_start: np.ndarray
-    frame_count: np.ndarray
-    fps: np.ndarray
-    period_s: np.ndarray
-    rest_points: np.ndarray
-    rest_normals: np.ndarray
-    basis: np.ndarray
-    weights: np.ndarray
-    max_error_m: np.ndarray
-    components: int
+    # what each saved array holds (core.npz.Member): letters are sizes every array naming them shares
+    names: tuple[str, ...] = stored(names("N"))
+    frame_start: np.ndarray = stored(integers("N"))
+    frame_count: np.ndarray = stored(integers("N"))
+    fps: np.ndarray = stored(floats("N"))
+    period_s: np.ndarray = stored(floats("N"))
+    rest_points: np.ndarray = stored(floats("V", 3))
+    rest_normals: np.ndarray = stored(floats("V", 3))
+    basis: np.ndarray = stored(floats("K", "V", 3))
+    weights: np.ndarray = stored(floats("F", "K"))
+    max_error_m: np.ndarray = stored(floats("N"))
+    components: int = stored(COUNT)
     meta: dict
 
     def clip_weights(self, index: int) -> np.ndarray:
@@ -79,15 +80,29 @@ class SharedBasis:
         save_dataclass(self, path, LIBRARY_BASIS_FORMAT)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "SharedBasis":
-        """Read a file written by ``save_npz``.
+    def load_npz(cls, path: str | Path, field: str = "library_basis") -> "SharedBasis":
+        """Read a file written by ``save_npz``, checking every array (``core.npz``).
+
+        Parameters
+        ----------
+        path : str or Path
+        field : str
+            Names the file in messages; an array's problems are said of ``<field>.<array>``.
 
         Raises
         ------
-        ValueError
-            The file is not a tidal library basis of this format.
+        InputError
+            The file is damaged or not a tidal library basis of this format, an array breaks the
+            attributes above, or a clip's rows are not within ``weights``.
         """
-        return load_dataclass(cls, path, LIBRARY_BASIS_FORMAT)
+        shared = load_dataclass(cls, path, LIBRARY_BASIS_FORMAT, field)
+        start, count = shared.frame_start.astype(np.int64), shared.frame_count.astype(np.int64)
+        bad = (start < 0) | (count < 1) | (start + count > shared.weights.shape[0])
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise InputError(f"{field}.frame_start", f"give each clip rows within the {shared.weights.shape[0]} "
+                                                     "rows of weights", (int(start[i]), int(count[i])))
+        return shared
 
 
 def _same_mesh(clip: BreathClip, first: BreathClip, name: str, first_name: str) -> None:

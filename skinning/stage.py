@@ -23,6 +23,7 @@ import numpy as np
 
 from core import validate as val
 from core.errors import InputError
+from core.limits import MAX_CLIP_FPS, MAX_SKIN_SAMPLES, MAX_SKIN_VERTICES, MIN_FPS
 from sim.control import BreathStyle
 from sim.recording import Recording
 
@@ -117,9 +118,13 @@ class SkinConfig:
         val.no_unknown_keys(me, "mesh", {"u_resolution", "v_resolution"})
         ur = val.integer(me, "u_resolution", "mesh", 64, lo=3, hi=1024)
         vr = val.integer(me, "v_resolution", "mesh", 40, lo=2, hi=1024)
+        vertices = vr * (ur + 1)   # the seam column is duplicated for the UVs
+        if vertices > MAX_SKIN_VERTICES:
+            raise InputError("mesh.u_resolution", f"keep the skin mesh at most {MAX_SKIN_VERTICES} vertices "
+                                                  f"(v_resolution {vr} x (u_resolution + 1))", ur)
         of = val.sub_table(data, "offsets", "", required=False)
         val.no_unknown_keys(of, "offsets", {"fps", "max_basis_error_mm"})
-        fps = val.number(of, "fps", "offsets", 30.0, lo=1.0, hi=240.0)
+        fps = val.number(of, "fps", "offsets", 30.0, lo=MIN_FPS, hi=MAX_CLIP_FPS)
         err = val.number(of, "max_basis_error_mm", "offsets", 0.1, lo=0.0, lo_open=True, hi=10.0)
         return cls(trace=trace, control_columns=cu, control_rows=cv, fat=fat, u_resolution=ur, v_resolution=vr,
                    fps=fps, max_basis_error_mm=err, source=val.plain(data))
@@ -167,12 +172,14 @@ def _resample_linear(frames: np.ndarray, times: np.ndarray, query: np.ndarray) -
     return a + frac.reshape(shape) * (b - a)
 
 
-def check_recording(recording: Recording) -> BreathStyle:
+def check_recording(recording: Recording, cfg: SkinConfig | None = None) -> BreathStyle:
     """The style a recording was made with, after checking it can be skinned.
 
     Parameters
     ----------
     recording : Recording
+    cfg : SkinConfig, optional
+        The skin to make of it: its size is checked too (:func:`check_skin_size`).
 
     Returns
     -------
@@ -181,7 +188,8 @@ def check_recording(recording: Recording) -> BreathStyle:
     Raises
     ------
     InputError
-        Field ``recording``: no style in its meta, or fewer than 4 frames or two breaths.
+        Field ``recording``: no style in its meta, fewer than 4 frames or two breaths, or too long
+        for the skin; or the skin config's field (``offsets.fps``) that cannot resolve its breath.
     """
     if "style" not in recording.meta:
         raise InputError("recording", "hold meta.style (made by this version's tidal simulate)", "missing")
@@ -191,7 +199,35 @@ def check_recording(recording: Recording) -> BreathStyle:
         # a whole breath from one end of exhale to the next always fits in two periods
         raise InputError("recording", f"cover at least two breaths ({2 * style.period_s:g} s) so a whole "
                                       "one can be cut from it", f"{span:.2f} s")
+    if cfg is not None:
+        check_skin_size(cfg, style, float(span))
     return style
+
+
+def check_skin_size(cfg: SkinConfig, style: BreathStyle, span_s: float) -> None:
+    """Refuse, before any work, a skin that cannot resolve the breath or passes the skin's limits.
+
+    Parameters
+    ----------
+    cfg : SkinConfig
+    style : BreathStyle
+        The recording's style.
+    span_s : float [s]
+        The recording's time span (the skin has a frame every ``1 / cfg.fps`` of it).
+
+    Raises
+    ------
+    InputError
+        Field ``offsets.fps``: the clip would give a breath fewer than ``MIN_FRAMES_PER_BREATH``
+        frames; field ``recording``: frames x skin vertices pass ``MAX_SKIN_SAMPLES``.
+    """
+    val.check_breath_rate("offsets.fps", cfg.fps, style.period_s, style.name)
+    frames = int(span_s * cfg.fps + 1e-9) + 1
+    vertices = cfg.v_resolution * (cfg.u_resolution + 1)
+    if frames * vertices > MAX_SKIN_SAMPLES:
+        raise InputError("recording", f"be short enough to skin: {frames} frames at {cfg.fps:g} frames/s x {vertices} "
+                                      f"skin vertices pass {MAX_SKIN_SAMPLES} samples (a shorter recording, a "
+                                      "coarser mesh or a lower frame rate)", f"{span_s:.2f} s")
 
 
 @dataclass(frozen=True)
@@ -259,7 +295,11 @@ def make_surface(recording: Recording, secondary: SecondaryRecording, cfg: SkinC
     # ---- 3. NURBS: parameters, knots and the fat map are fixed for the clip, from its first frame ----
     trace_rest = trace_at(t_out[:1])[0]
     layout = SurfaceLayout.for_grid(trace_rest, cfg.control_columns, cfg.control_rows)
-    fitter = SurfaceFitter(layout)
+    try:
+        fitter = SurfaceFitter(layout)
+    except ValueError:   # depends on the traced shape, so it cannot be checked before the stage runs
+        raise InputError("nurbs.control_rows", "leave trace data in every control row's support (use fewer "
+                                               "control rows or more trace rows)", cfg.control_rows) from None
     sampler = fitter.sampler(u, v, max_order=1)
     rest_control_net = fitter.fit(trace_rest[None])[0]
     rest_surface = sampler.evaluate(rest_control_net[None])[0]

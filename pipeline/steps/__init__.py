@@ -14,18 +14,31 @@ from core.errors import InputError
 
 
 def load_input(kind: Any, path: str | Path, field: str, file_name: str) -> Any:
-    """``kind.load_npz(path)``; a missing, foreign or incomplete file is bad input.
+    """``kind.load_npz(path, field)``: a missing, damaged, foreign or inconsistent file is bad input.
 
-    ``field`` names the input in the message (``recording``), ``file_name`` what it should be
-    (``recording.npz``).
+    Parameters
+    ----------
+    kind : type
+        A dataclass of ``sim`` or ``skinning`` with ``load_npz(path, field)`` (``Recording``, ...).
+    path : str or Path
+        The file.
+    field : str
+        Names the input in messages (``recording``; a flag's leading dashes are dropped, so a
+        problem of one array reads ``breath.offsets``, not ``--breath.offsets``).
+    file_name : str
+        What the file should be (``recording.npz``), for the message when it does not exist.
+
+    Raises
+    ------
+    InputError
+        ``field`` when the file is missing or cannot be read as that kind (``core.npz.read_npz``
+        turns every way a file can be damaged into this), ``<field>.<array>`` when one array is
+        wrong. Any other exception is a bug of tidal's and is let through.
     """
     source = Path(path)
     if not source.is_file():
         raise InputError(field, f"be an existing {file_name} file", str(path))
-    try:
-        return kind.load_npz(source)
-    except (ValueError, OSError, KeyError) as err:
-        raise InputError(field, f"be a {file_name} of this version of tidal ({err})", str(path)) from None
+    return kind.load_npz(source, field.lstrip("-"))
 
 
 def written_list(folder: Path, names: list[str]) -> str:

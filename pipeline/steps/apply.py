@@ -17,6 +17,7 @@ from characters.breathing import torso_joints_from_roles
 from characters.read import read_character, read_motion
 from characters.retarget import retarget
 from characters.skeletons import joint_roles_summary, recognise_motion, recognise_skeleton
+from exporters.common import check_clip
 from pipeline.logs import stage_logger
 from pipeline.outputs import OutputDir
 from pipeline.stages import (
@@ -61,6 +62,8 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
         motion = character.animation
         source_summary = {"file": "the character's own animation", "frames": motion.frame_count, "fps": motion.fps}
     clips = [load_input(BreathClip, inputs[f"breath:{name}"], "breath", CLIP_FILE) for name, _ in options.breath]
+    for clip in clips:   # the export's checks too: nothing the writers cannot hold reaches them
+        check_clip(clip)
     clip = clips[0]
     applied = animate(character, joints, clips, motion=motion, fps=options.fps,
                       levels=[level for _, level in options.breath])
