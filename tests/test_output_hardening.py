@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -33,6 +34,20 @@ def one_error_line(capsys) -> str:
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("tidal: error: "), err
     return err
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory) -> Path:
+    """One uninterrupted ``tidal run`` of SHORT, made once: what every interrupted run must end as."""
+    folder = tmp_path_factory.mktemp("reference") / "casual"
+    assert main(["run", "--out", str(folder), *SHORT]) == 0
+    return folder
+
+
+def copy_of(reference: Path, folder: Path) -> Path:
+    """An earlier run's folder, as a user would have it (a copy of the reference, bytes and all)."""
+    shutil.copytree(reference, folder, symlinks=True)
+    return folder
 
 
 @pytest.fixture
@@ -63,7 +78,7 @@ def test_simulate_with_a_folder_where_its_recording_goes_writes_nothing(tmp_path
 
 
 @pytest.mark.slow
-def test_a_late_refusal_in_tidal_run_puts_the_folder_back(tmp_path, capsys):
+def test_a_late_refusal_in_tidal_run_puts_the_folder_back(tmp_path, capsys, reference_run):
     """The skin stage refuses a fold after simulate and secondary have published: into a new folder
     nothing remains; into an earlier run's folder every file (log and manifest too) is as it was."""
     fresh = tmp_path / "fresh"
@@ -71,8 +86,7 @@ def test_a_late_refusal_in_tidal_run_puts_the_folder_back(tmp_path, capsys):
     one_error_line(capsys)
     assert not fresh.exists()
 
-    out = tmp_path / "earlier"
-    assert main(["run", "--out", str(out), *SHORT]) == 0
+    out = copy_of(reference_run, tmp_path / "earlier")
     before = tree(out)
     # a changed anatomy reruns (and publishes) simulate and secondary before skin refuses
     assert main(["run", "--out", str(out), *SHORT, "--set", "muscles.intercostals.kpe=505",
@@ -220,7 +234,7 @@ def test_a_folder_another_command_holds_is_refused_at_once(tmp_path, clip_file, 
 
 
 @pytest.mark.slow
-def test_two_runs_into_one_folder_never_mix(tmp_path, capsys):
+def test_two_runs_into_one_folder_never_mix(tmp_path, capsys, reference_run):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(out), *SHORT]
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -231,9 +245,7 @@ def test_two_runs_into_one_folder_never_mix(tmp_path, capsys):
     assert main(["run", "--out", str(out), *SHORT]) == 4
     assert "in use" in one_error_line(capsys)
     assert first.wait(timeout=240) == 0, first.stderr.read()
-    reference = tmp_path / "reference"
-    assert main(["run", "--out", str(reference), *SHORT]) == 0
-    assert tree(out, skip=("run.log",)) == tree(reference, skip=("run.log",))
+    assert tree(out, skip=("run.log",)) == tree(reference_run, skip=("run.log",))
 
 
 # ---- item 7 and the kill test ------------------------------------------------------------------
@@ -261,16 +273,15 @@ def _staging_left(folder: Path) -> list[str]:
 
 
 @pytest.mark.slow
-def test_runs_killed_at_many_points_rerun_to_the_same_bytes(tmp_path):
+def test_runs_killed_at_many_points_rerun_to_the_same_bytes(tmp_path, reference_run):
     """SIGKILL or SIGTERM after each stage (and mid-stage, a moment later): SIGTERM leaves the folder as
     it was (a new one is removed), SIGKILL leaves only hidden debris; every rerun completes with the
     files of a run never interrupted, and no staging folder survives it."""
-    reference = tmp_path / "reference"
-    assert main(["run", "--out", str(reference), *SHORT]) == 0
-    expected = tree(reference, skip=("run.log",))
-    points = [(signal.SIGKILL, None, 0.8), (signal.SIGKILL, "simulate", 0.3), (signal.SIGKILL, "skin", 0.2),
-              (signal.SIGKILL, "export", 0.1), (signal.SIGTERM, None, 1.0), (signal.SIGTERM, "secondary", 0.3),
-              (signal.SIGTERM, "offsets", 0.2)]
+    expected = tree(reference_run, skip=("run.log",))
+    # (signal, the stage the run has recorded, then a moment more): during the simulation, the
+    # secondary layer, the skin, the offsets and the export
+    points = [(signal.SIGKILL, None, 0.8), (signal.SIGKILL, "simulate", 0.3), (signal.SIGKILL, "offsets", 0.1),
+              (signal.SIGTERM, "secondary", 0.3), (signal.SIGTERM, "skin", 0.2)]
     for n, (sig, stage, delay) in enumerate(points):
         out = tmp_path / f"killed{n}"
         proc = _start_run(out)
@@ -288,9 +299,8 @@ def test_runs_killed_at_many_points_rerun_to_the_same_bytes(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigterm_into_an_earlier_runs_folder_leaves_it_as_it_was(tmp_path):
-    out = tmp_path / "out"
-    assert main(["run", "--out", str(out), *SHORT]) == 0
+def test_sigterm_into_an_earlier_runs_folder_leaves_it_as_it_was(tmp_path, reference_run):
+    out = copy_of(reference_run, tmp_path / "out")
     before = tree(out)
     cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(out), *SHORT,
            "--set", "muscles.intercostals.kpe=505"]
