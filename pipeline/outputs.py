@@ -241,11 +241,14 @@ def folder_lock(folder: str | Path, field: str = "out") -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
-            os.close(fd)
-            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise EnvironmentProblem(field, "not be in use by another tidal command (wait for it to finish)",
-                                         Path(folder).as_posix()) from None
-            raise
+            if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EINVAL):
+                pass   # a file system without flock (some network mounts): run unlocked, as on Windows
+            else:
+                os.close(fd)
+                if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise EnvironmentProblem(field, "not be in use by another tidal command (wait for it to "
+                                                    "finish)", Path(folder).as_posix()) from None
+                raise
         with _held_guard:
             _held_locks[path] = [fd, 1]
         sweep_stale(path, recursive=False)

@@ -6,6 +6,7 @@ software/date metadata in the PNG.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Mapping
 
@@ -22,6 +23,11 @@ FIGURE_DPI = 100  #: so every PNG is 800 x 450 pixels
 PNG_METADATA = {"Software": None}  # matplotlib would otherwise stamp its version into the file
 RIBS_PER_SIDE = 10
 RIGHT_RIB_COLUMNS = slice(10, 20)  #: rib_angles_deg holds left ribs 1..10, then right ribs 1..10
+
+
+# A style may be named in any script; a character the figures' font lacks is drawn as a box. Say
+# nothing about it: a warning on stderr would be a second line after a successful command.
+warnings.filterwarnings("ignore", message=r"Glyph \d+ .*missing from font", category=UserWarning)
 
 
 def plot_volume(recordings: Mapping[str, Recording], path: str | Path) -> None:
