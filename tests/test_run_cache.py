@@ -1,15 +1,10 @@
 """``tidal run``'s stage cache: unchanged stages are skipped, a skin option reruns skin and what
 follows only (not the simulation or the secondary layer), an offsets option only the offsets and
-what follows, --force reruns all, and a run killed in the middle of a stage finishes correctly when started
-again (its files equal those of a run never interrupted)."""
+what follows, --force reruns all. (Runs killed in the middle of a stage, and their reruns, are
+``tests/test_output_hardening.py``'s.)"""
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import pytest
 
@@ -66,33 +61,6 @@ def test_an_altered_output_is_the_users_until_force(tmp_path, capsys):
     # --force reruns every stage and replaces it
     assert main(["run", "--out", str(out), "--force", *SHORT]) == 0
     assert (out / "breath.glb").read_bytes()[:4] == b"glTF"
-
-
-def test_a_killed_run_resumes_and_ends_with_the_same_files(tmp_path):
-    reference, killed = tmp_path / "reference", tmp_path / "killed"
-    assert main(["run", "--out", str(reference), *SHORT]) == 0
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--out", str(killed), *SHORT]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 240
-    manifest = killed / "manifest.json"
-    # wait until the simulation is recorded, then kill the run while it runs the secondary layer
-    while time.monotonic() < deadline and proc.poll() is None:
-        if manifest.is_file() and '"simulate"' in manifest.read_text():
-            break
-        time.sleep(0.05)
-    if proc.poll() is None:
-        time.sleep(0.5)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    stages = json.loads(manifest.read_text())["stages"] if manifest.is_file() else {}
-    assert "export" not in stages, "the run should have been killed before it finished"
-    # nothing half-written looks whole: every file present is complete (staging folders are hidden)
-    assert main(["run", "--out", str(killed), *SHORT]) == 0
-    names = ["recording.npz", "secondary.npz", "clip.npz", "skin.npz", "breath.usda", "breath_points.usdc",
-             "breath.glb",
-             "vat/offsets.exr", "vat/normals.exr", "vat/mesh.glb"]
-    for name in names:
-        assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
 
 
 def test_the_default_relative_out_folder(tmp_path, monkeypatch):
