@@ -45,6 +45,10 @@ MAX_SKIN_VERTICES = 1024 * 1024
 #: normals and tangents are float32, 36 bytes a sample, so this caps them at about 5.4 GB.
 MAX_SKIN_SAMPLES = 150_000_000
 
+#: Named fat regions of a skin config (``[[fat.region]]``): each is a pass over the thickness map;
+#: a body has a handful of regions worth naming (belly, breasts, back, flanks).
+MAX_FAT_REGIONS = 64
+
 #: Texels a side of any texture tidal writes: the largest texture every target engine loads
 #: (Unity and Unreal on mobile GPUs, WebGL 2).
 MAX_TEXTURE_SIZE = 8192

@@ -346,7 +346,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_run(cfg)
         single = args.style != ALL_STYLES and args.out
         runs[cfg.style.name] = (cfg, Path(args.out) if single else root / _folder_name(cfg.style.name))
-    run_styles(runs, root, LocalExecutor(force=args.force, progress=not args.quiet))
+    try:
+        run_styles(runs, root, LocalExecutor(force=args.force, progress=not args.quiet))
+    except InputError as err:   # a skin value refused late (a fold): name it as --set takes it here
+        from skinning.stage import SKIN_SECTIONS
+
+        if err.field.split(".")[0].split("[")[0] in SKIN_SECTIONS:
+            raise err.renamed(config.SKIN_PREFIX + err.field) from None
+        raise
     return EXIT_OK
 
 

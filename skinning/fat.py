@@ -18,6 +18,7 @@ from numba import njit
 
 from core import validate as val
 from core.errors import InputError
+from core.limits import MAX_FAT_REGIONS
 
 MODES = ("mm", "percent")
 MAX_THICKNESS_MM = 100.0
@@ -91,6 +92,8 @@ class FatLayer:
         raw = data.get("region", [])
         if not isinstance(raw, list):
             raise InputError("fat.region", "be an array of tables ([[fat.region]])", raw)
+        if len(raw) > MAX_FAT_REGIONS:   # each costs a pass over the whole thickness map
+            raise InputError("fat.region", f"hold at most {MAX_FAT_REGIONS} regions", len(raw))
         for k, reg in enumerate(raw):
             prefix = f"fat.region[{k}]"
             if not isinstance(reg, Mapping):

@@ -51,6 +51,10 @@ LANDMARKS = {
 }
 
 
+#: The tables of a skin config; an error about one of their fields is the skin's.
+SKIN_SECTIONS = ("trace", "nurbs", "fat", "mesh", "offsets")
+
+
 @dataclass(frozen=True)
 class SkinConfig:
     """A validated skin config (configs/skin.toml).
@@ -100,7 +104,7 @@ class SkinConfig:
         InputError
             Naming the field, the rule and the value.
         """
-        val.no_unknown_keys(data, "", {"trace", "nurbs", "fat", "mesh", "offsets"})
+        val.no_unknown_keys(data, "", set(SKIN_SECTIONS))
         tr = val.sub_table(data, "trace", "", required=False)
         val.no_unknown_keys(tr, "trace", {"columns", "rows", "bottom_y", "top_y", "shoulder_y", "top_elevation_deg"})
         trace = TraceGrid(columns=val.integer(tr, "columns", "trace", 48, lo=8, hi=512),

@@ -544,3 +544,16 @@ def test_too_many_control_rows_is_one_line(tmp_path, capfd, quick_recording):
     assert status == 2
     _one_line(capfd.readouterr().err, "nurbs.control_rows")
     assert _files(out) == []
+
+
+def test_too_many_fat_regions_are_refused(tmp_path):
+    from core.errors import InputError
+    from core.limits import MAX_FAT_REGIONS
+    from pipeline.config import load_skin_config
+
+    region = '[[fat.region]]\nu = [0.1, 0.2]\nv = [0.1, 0.2]\nscale = 1.5\n'
+    base = (Path(__file__).parents[1] / "configs" / "skin.toml").read_text()
+    path = tmp_path / "skin.toml"
+    path.write_text(base + "\n" + region * (MAX_FAT_REGIONS + 1))
+    with pytest.raises(InputError, match=r"skin\.fat\.region must hold at most 64 regions"):
+        load_skin_config(path)

@@ -83,7 +83,8 @@ def test_a_late_refusal_in_tidal_run_puts_the_folder_back(tmp_path, capsys, refe
     nothing remains; into an earlier run's folder every file (log and manifest too) is as it was."""
     fresh = tmp_path / "fresh"
     assert main(["run", "--out", str(fresh), *SHORT, "--set", "skin.fat.thickness=50"]) == 2
-    one_error_line(capsys)
+    # named as tidal run's --set takes it, though the skin stage found it late
+    assert one_error_line(capsys).startswith("tidal: error: skin.fat.thickness must not fold the skin")
     assert not fresh.exists()
 
     out = copy_of(reference_run, tmp_path / "earlier")
