@@ -55,12 +55,14 @@ class Journal:
         self._folders: list[Path] = []                         # folders this command created, in order
         self._backups: dict[Path, Path] = {}                   # folder -> its hidden backup folder
 
-    def keep(self, target: Path, *, copy: bool = False) -> None:
+    def keep(self, target: Path, *, copy: bool = False, root: Path | None = None) -> None:
         """Remember ``target``'s current bytes (or that it does not exist), once per path.
 
         A hard link keeps the old file without copying it (the new file is renamed over the name,
         so the old inode survives under the link); ``copy`` copies instead, for a file that is
-        about to be appended to in place (run.log).
+        about to be appended to in place (run.log). The backup lives in a hidden folder in
+        ``root`` (the output folder; default the target's own folder), where the sweep of the next
+        command into that folder finds it if this process is killed.
         """
         target = Path(os.path.abspath(target))
         if target in self._seen:
@@ -69,7 +71,7 @@ class Journal:
         if not os.path.lexists(target):
             self._entries.append((target, None))
             return
-        backup = self._backup_folder(target.parent) / str(len(self._entries))
+        backup = self._backup_folder(Path(os.path.abspath(root or target.parent))) / str(len(self._entries))
         if copy:
             shutil.copy2(target, backup)
         else:
@@ -144,10 +146,10 @@ def journal() -> Iterator[Journal]:
         _journal.reset(token)
 
 
-def _keep(target: Path, *, copy: bool = False) -> None:
+def _keep(target: Path, *, copy: bool = False, root: Path | None = None) -> None:
     entry = _journal.get()
     if entry is not None:
-        entry.keep(target, copy=copy)
+        entry.keep(target, copy=copy, root=root)
 
 
 # --------------------------------------------------------------------------------------------
@@ -376,7 +378,7 @@ class OutputDir:
             check_inside(self.folder, target, self.field)
         for source, target in zip(staged, targets):
             make_folder(target.parent, self.field)
-            _keep(target)
+            _keep(target, root=self.folder)
             os.replace(source, target)
             self.written.append(target)
         shutil.rmtree(self._staging, ignore_errors=True)

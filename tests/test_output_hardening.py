@@ -318,3 +318,23 @@ def test_sigterm_into_an_earlier_runs_folder_leaves_it_as_it_was(tmp_path, refer
     os.killpg(proc.pid, signal.SIGTERM)
     assert proc.wait(timeout=120) == 143, proc.stderr.read()
     assert tree(out) == before
+
+
+def test_a_killed_commands_backups_sit_where_the_next_command_sweeps(tmp_path, clip_file):
+    """The old bytes a command keeps while it publishes (hard links in a hidden folder) sit in the
+    output folder itself, even for a file in a subfolder, so the next command's sweep finds them
+    when the command was killed before it could finish or undo."""
+    import pipeline.outputs as outputs
+
+    out = tmp_path / "out"
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 0
+    (out / "vat" / "notes.txt").write_text("old\n")
+    token = outputs._journal.set(outputs.Journal())   # a command's journal ...
+    with outputs.OutputDir(out) as staged:
+        staged.write_text("vat/notes.txt", "new\n")
+    outputs._journal.reset(token)                      # ... whose process died: no undo, no commit
+    left = [p for p in out.rglob(STAGING_PREFIX + "*")]
+    assert left and all(p.parent == out for p in left), left
+    assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 0
+    assert [p for p in out.rglob(STAGING_PREFIX + "*")] == []
+    assert (out / "vat" / "notes.txt").read_text() == "new\n"
