@@ -91,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_BAD_INPUT, str(err))
     except SystemExit as done:  # --help prints and exits through argparse
         return done.code if isinstance(done.code, int) else EXIT_OK
-    previous_sigterm = _terminate_on_sigterm()
+    previous_handlers = _install_signal_handlers()
     try:
         # One journal per command: a command that fails after some of its stages have published
         # puts every file back as it found it. A library is made to resume instead: its runs stay.
@@ -122,23 +122,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_ENVIRONMENT, "memory must suffice for the request (the machine ran out), got "
                                        "a MemoryError")
     finally:
-        if previous_sigterm is not None:
-            signal.signal(signal.SIGTERM, previous_sigterm)
+        for signum, handler in previous_handlers.items():
+            signal.signal(signum, handler)
 
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the program is, so every ``with`` block cleans up as for Ctrl-C."""
 
 
-def _terminate_on_sigterm():
-    """Turn SIGTERM into :class:`Terminated` while a command runs (main thread only); the old handler."""
+def _install_signal_handlers() -> dict:
+    """While a command runs (main thread only): SIGTERM raises :class:`Terminated` and SIGINT
+    ``KeyboardInterrupt``, both through ``pipeline.outputs.interrupt``, which holds them back while a
+    failed command puts its files back. Returns the handlers replaced."""
+    from .outputs import interrupt
+
     if threading.current_thread() is not threading.main_thread():
-        return None
+        return {}
 
-    def handler(signum, frame):
-        raise Terminated()
+    def on_sigterm(signum, frame):
+        interrupt(Terminated())
 
-    return signal.signal(signal.SIGTERM, handler)
+    def on_sigint(signum, frame):
+        interrupt(KeyboardInterrupt())
+
+    return {signal.SIGTERM: signal.signal(signal.SIGTERM, on_sigterm),
+            signal.SIGINT: signal.signal(signal.SIGINT, on_sigint)}
 
 
 def _environment_message(err: OSError) -> str:

@@ -91,7 +91,15 @@ class Journal:
         return self._backups[folder]
 
     def undo(self) -> None:
-        """Put every noted file back as it was and remove the folders the command made."""
+        """Put every noted file back as it was and remove the folders the command made.
+
+        SIGINT and SIGTERM wait until it is done (a second Ctrl-C must not leave half the files
+        restored); they are delivered as it returns.
+        """
+        with _signals_deferred():
+            self._undo()
+
+    def _undo(self) -> None:
         for target, backup in reversed(self._entries):
             with contextlib.suppress(OSError):
                 if backup is None:
@@ -119,6 +127,37 @@ class Journal:
         for backup in self._backups.values():
             shutil.rmtree(backup, ignore_errors=True)
         self._backups.clear()
+
+
+_critical = [0]                    # depth of the sections signals must not cut (main thread)
+_pending: list[BaseException] = []   # what a signal raised meanwhile, raised when the last one ends
+
+
+def interrupt(exc: BaseException) -> None:
+    """Raise ``exc`` now, or, inside a section that must not be cut (an undo), as it ends.
+
+    The command line's SIGINT and SIGTERM handlers call it. (A signal mask cannot do this: any
+    thread of the process may take a signal, and the interpreter then raises in the main thread
+    at once.)
+    """
+    if _critical[0]:
+        _pending.append(exc)
+        return
+    raise exc
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Run the block whole: what :func:`interrupt` is given meanwhile is raised after it."""
+    _critical[0] += 1
+    try:
+        yield
+    finally:
+        _critical[0] -= 1
+        if not _critical[0] and _pending:
+            exc = _pending[0]
+            _pending.clear()
+            raise exc
 
 
 _journal: contextvars.ContextVar[Journal | None] = contextvars.ContextVar("tidal_journal", default=None)

@@ -83,3 +83,42 @@ def test_to_jsonable_makes_plain_numbers_and_nulls():
     json.dumps(to_jsonable(data), allow_nan=False)
     with pytest.raises(TypeError):
         to_jsonable({"x": object()})
+
+
+def test_a_signal_during_undo_waits_until_every_file_is_back(tmp_path, monkeypatch):
+    """SIGTERM arriving while a failed command puts files back is delivered after the last one."""
+    import os
+    import signal
+
+    import pipeline.outputs as outputs
+
+    class Stop(BaseException):
+        pass
+
+    for name in ("a.txt", "b.txt", "c.txt"):
+        (tmp_path / name).write_text(f"old {name}\n")
+    real_replace, calls = os.replace, []
+
+    def replace_then_signal(source, target):
+        real_replace(source, target)
+        if calls == [] and str(source).startswith(str(tmp_path / outputs.JOURNAL_PREFIX)):
+            os.kill(os.getpid(), signal.SIGTERM)   # in the middle of the undo
+        calls.append(target)
+
+    def on_sigterm(signum, frame):   # as the command line's handler: through outputs.interrupt
+        outputs.interrupt(Stop())
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        with pytest.raises(Stop):
+            with outputs.journal():
+                with OutputDir(tmp_path) as out:
+                    for name in ("a.txt", "b.txt", "c.txt"):
+                        out.write_text(name, "new\n")
+                monkeypatch.setattr(outputs.os, "replace", replace_then_signal)
+                raise RuntimeError("a late failure")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    for name in ("a.txt", "b.txt", "c.txt"):
+        assert (tmp_path / name).read_text() == f"old {name}\n"
+    assert not list(tmp_path.glob(outputs.STAGING_PREFIX + "*"))
