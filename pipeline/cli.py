@@ -191,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="run a test scenario instead of a breath: impact (a blow to the "
                                "belly; writes impact.json into out/impact/ unless --out is given; "
                                "uses --seconds, --anatomy and --set only)")
+    simulate.add_argument("--force", action="store_true",
+                          help="replace output files even when they changed since tidal wrote them")
     simulate.set_defaults(handler=_cmd_simulate)
 
     skin = commands.add_parser("skin", help="turn a recording into a skin and a looping breath clip",
@@ -207,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     skin.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                       help="override a skin config value (fat.thickness=6, mesh.u_resolution=96); repeatable")
     skin.add_argument("--quiet", action="store_true", help="print nothing on success")
+    skin.add_argument("--force", action="store_true",
+                      help="replace output files even when they changed since tidal wrote them")
     skin.set_defaults(handler=_cmd_skin)
 
     export = commands.add_parser("export", help="write a breath clip as USD, EXR vertex textures and glTF",
@@ -372,7 +376,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     seconds, fps, warmup = _simulation_values(args, DEFAULT_IMPACT_SECONDS if args.scenario else DEFAULT_SECONDS)
     style_sets, anatomy_sets = config.split_overrides(args.sets)
-    executor = LocalExecutor(cache=False, progress=not args.quiet)
+    executor = LocalExecutor(cache=False, force=args.force, progress=not args.quiet)
     if args.scenario:
         cfg = RunConfig(anatomy=config.load_anatomy(args.anatomy, anatomy_sets), seconds=seconds)
         check_scenario(cfg.anatomy, seconds)
@@ -407,7 +411,8 @@ def _cmd_skin(args: argparse.Namespace) -> int:
         raise
     out = Path(args.out) if args.out else Path(args.recording).parent
     # all or nothing: a skin refused half-way (a fold, say) leaves no file
-    LocalExecutor(cache=False, together=True, progress=not args.quiet).run(skin_plan(args.recording, out, cfg))
+    LocalExecutor(cache=False, together=True, force=args.force,
+                  progress=not args.quiet).run(skin_plan(args.recording, out, cfg))
     return EXIT_OK
 
 

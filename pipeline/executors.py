@@ -91,11 +91,17 @@ def _run_task_locked(task: Task, *, force: bool, cache: bool, progress: bool,
     outputs = task.outputs
     for name in outputs:   # a link or a folder in an output's place: refused before any work
         check_inside(task.folder, task.folder / name)
+    # The folder's manifest also when this task keeps no cache (tidal simulate into a tidal run's
+    # folder): an edited output is the user's either way, and a cached stage whose files this task
+    # replaces is forgotten, so the next tidal run reruns it instead of calling its files edited.
+    recorded = manifest if manifest is not None else Manifest(task.folder)
     if not force:   # an output someone edited since tidal wrote it is theirs: refuse, before any work
-        check_unchanged(task.folder, outputs, {**(manifest.recorded() if manifest is not None else {}),
-                                               **export_manifest_files(task.folder)})
+        check_unchanged(task.folder, outputs, {**recorded.recorded(), **export_manifest_files(task.folder)})
     if manifest is not None:
         manifest.forget(stage.name)
+    else:
+        for name in [s for s, entry in recorded.stages.items() if set(entry["outputs"]) & set(outputs)]:
+            recorded.forget(name)
     started = time.perf_counter()
     with (contextlib.nullcontext(staging) if staging is not None
           else OutputDir(task.folder, publish_first=stage.publish_first)) as out, one_blas_thread():
@@ -137,7 +143,7 @@ class LocalExecutor:
             raise ValueError(f"together=True needs every task in one folder, got {len(folders)}")
         folder = folders.pop()
         with folder_lock(make_folder(folder)), OutputDir(folder) as out:
-            results = [run_task(t, cache=False, progress=self.progress, staging=out) for t in plan]
+            results = [run_task(t, force=self.force, cache=False, progress=self.progress, staging=out) for t in plan]
         stage_logger(plan[-1].stage.name).info(
             f"wrote {written_list(folder, [p.relative_to(folder).as_posix() for p in out.written])}")
         return results

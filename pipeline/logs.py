@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import logging
+import os
+import sys
 from pathlib import Path
 from typing import IO, Iterator
 
@@ -67,6 +69,17 @@ def run_log(path: str | Path) -> Iterator[None]:
         _current_run.reset(token)
 
 
+class _ConsoleHandler(logging.StreamHandler):
+    """The terminal's handler: when the reader has gone (``tidal run | head``), it stops printing
+    instead of reporting a logging error (a traceback) for every later line."""
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        if isinstance(sys.exc_info()[1], BrokenPipeError):
+            self.stream = open(os.devnull, "w", encoding="utf-8")   # noqa: SIM115 - lives with the handler
+            return
+        super().handleError(record)
+
+
 @contextlib.contextmanager
 def console(stream: IO[str], quiet: bool = False) -> Iterator[None]:
     """Show tidal's log records on ``stream`` (nothing when ``quiet``) while the block runs."""
@@ -75,7 +88,7 @@ def console(stream: IO[str], quiet: bool = False) -> Iterator[None]:
     if quiet:
         yield
         return
-    handler = logging.StreamHandler(stream)
+    handler = _ConsoleHandler(stream)
     handler.setFormatter(logging.Formatter(FORMAT))
     root.addHandler(handler)
     try:

@@ -9,8 +9,8 @@ A whole command is one :class:`Journal`: every file it publishes, every text it 
 folder it creates is noted first (a replaced file's old bytes are kept as a hard link in a hidden
 folder beside it), so when the command fails half-way, after some of its stages have published,
 the journal puts back exactly what was there before. A process killed with SIGKILL cannot undo
-anything; what it leaves is hidden (``.tidal-staging-*``, ``.<name>.tmp``), and the next command
-into the folder removes it (:func:`sweep_stale`, under the folder's lock).
+anything; what it leaves is hidden (``.tidal-staging-*``), and the next command into the folder
+removes it (:func:`sweep_stale`, under the folder's lock).
 
 Writing never follows a symbolic link inside an output folder (a link there is refused in one
 line), and a folder is written by one tidal command at a time (:func:`folder_lock`).
@@ -36,6 +36,7 @@ from core.errors import EnvironmentProblem, InputError
 
 STAGING_PREFIX = ".tidal-staging-"  #: hidden, so a half-finished run is not mistaken for output
 JOURNAL_PREFIX = STAGING_PREFIX + "journal-"  #: the old bytes a command replaced, until it ends
+TMP_PREFIX = STAGING_PREFIX + "tmp-"  #: a text file being written (:func:`replace_text`), before its rename
 
 
 # --------------------------------------------------------------------------------------------
@@ -54,6 +55,7 @@ class Journal:
         self._seen: set[Path] = set()
         self._folders: list[Path] = []                         # folders this command created, in order
         self._backups: dict[Path, Path] = {}                   # folder -> its hidden backup folder
+        self._locks: list[tuple[int, int]] = []                # folder locks held until the journal ends
 
     def keep(self, target: Path, *, copy: bool = False, root: Path | None = None) -> None:
         """Remember ``target``'s current bytes (or that it does not exist), once per path.
@@ -64,14 +66,14 @@ class Journal:
         ``root`` (the output folder; default the target's own folder), where the sweep of the next
         command into that folder finds it if this process is killed.
         """
-        target = Path(os.path.abspath(target))
+        target = Path(os.path.realpath(target))
         if target in self._seen:
             return
         self._seen.add(target)
         if not os.path.lexists(target):
             self._entries.append((target, None))
             return
-        backup = self._backup_folder(Path(os.path.abspath(root or target.parent))) / str(len(self._entries))
+        backup = self._backup_folder(Path(os.path.realpath(root or target.parent))) / str(len(self._entries))
         if copy:
             shutil.copy2(target, backup)
         else:
@@ -83,11 +85,21 @@ class Journal:
 
     def created(self, folder: Path) -> None:
         """Note a folder this command made (removed again by :meth:`undo` when it is left empty)."""
-        self._folders.append(Path(os.path.abspath(folder)))
+        self._folders.append(Path(os.path.realpath(folder)))
+
+    def hold(self, key: tuple[int, int]) -> None:
+        """Keep a folder lock (:func:`folder_lock`) until the journal ends."""
+        self._locks.append(key)
+
+    def release_locks(self) -> None:
+        """Release every lock the journal holds (after its undo or commit)."""
+        while self._locks:
+            _release(self._locks.pop())
 
     def _backup_folder(self, folder: Path) -> Path:
         if folder not in self._backups:
             self._backups[folder] = Path(tempfile.mkdtemp(prefix=JOURNAL_PREFIX, dir=folder))
+            _live_backups.add(self._backups[folder])
         return self._backups[folder]
 
     def undo(self) -> None:
@@ -126,9 +138,11 @@ class Journal:
     def _drop_backups(self) -> None:
         for backup in self._backups.values():
             shutil.rmtree(backup, ignore_errors=True)
+            _live_backups.discard(backup)
         self._backups.clear()
 
 
+_live_backups: set[Path] = set()   # backup folders of journals open in this process: never swept
 _critical = [0]                    # depth of the sections signals must not cut (main thread)
 _pending: list[BaseException] = []   # what a signal raised meanwhile, raised when the last one ends
 
@@ -183,6 +197,7 @@ def journal() -> Iterator[Journal]:
         entry.commit()
     finally:
         _journal.reset(token)
+        entry.release_locks()
 
 
 def _keep(target: Path, *, copy: bool = False, root: Path | None = None) -> None:
@@ -247,10 +262,71 @@ def check_inside(folder: Path, target: Path, field: str = "out") -> None:
     if target.is_dir():
         raise InputError(field, "hold a file where tidal writes one, not a folder (move or delete it)",
                          target.as_posix())
+    if target.exists() and not target.is_file():
+        raise InputError(field, "hold a regular file where tidal writes one (not a FIFO or a device)",
+                         target.as_posix())
 
 
-_held_locks: dict[Path, list[int]] = {}   # folder -> [file descriptor, depth]: reentrant per process
+# folder (device, inode) -> [file descriptor or None when unlocked, holders]: reentrant per process,
+# whatever path spelling reached the folder
+_held_locks: dict[tuple[int, int], list] = {}
 _held_guard = threading.Lock()
+
+
+def _acquire(folder: Path, field: str) -> tuple[int, int]:
+    """Take (or count once more) the lock of ``folder``; the key to release it with."""
+    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    stat = os.fstat(fd)
+    key = (stat.st_dev, stat.st_ino)
+    with _held_guard:
+        held = _held_locks.get(key)
+        if held is not None:
+            held[1] += 1
+    if held is not None:
+        os.close(fd)
+        return key
+    locked = _flock(fd, folder, field)
+    if not locked:
+        os.close(fd)
+    with _held_guard:
+        _held_locks[key] = [fd if locked else None, 1]
+    try:
+        if locked:   # with the lock held no writer of ours can be at work here: clear what killed ones left
+            sweep_stale(folder, recursive=False)
+    except BaseException:
+        _release(key)
+        raise
+    return key
+
+
+def _flock(fd: int, folder: Path, field: str) -> bool:
+    """``flock`` the folder's descriptor; False where the platform or file system has none."""
+    try:
+        import fcntl
+    except ImportError:   # pragma: no cover - Windows
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EINVAL):
+            return False   # a file system without flock (some network mounts)
+        os.close(fd)
+        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise EnvironmentProblem(field, "not be in use by another tidal command (wait for it to finish)",
+                                     folder.as_posix()) from None
+        raise
+    return True
+
+
+def _release(key: tuple[int, int]) -> None:
+    with _held_guard:
+        held = _held_locks[key]
+        held[1] -= 1
+        last = held[1] == 0
+        if last:
+            del _held_locks[key]
+    if last and held[0] is not None:
+        os.close(held[0])   # closing the descriptor releases the lock
 
 
 @contextlib.contextmanager
@@ -258,52 +334,26 @@ def folder_lock(folder: str | Path, field: str = "out") -> Iterator[None]:
     """Hold the advisory lock of an output folder for the block (reentrant within the process).
 
     The lock is ``flock`` on the folder itself, so no lock file is left behind and a killed
-    process's lock vanishes with it. The first holder in this process also removes what killed
-    writers left in the folder (:func:`sweep_stale`): with the lock held, none can be at work.
-    Platforms without ``fcntl`` (Windows) run unlocked.
+    process's lock vanishes with it. Inside a command's :class:`Journal` the lock is kept until the
+    journal ends, after any undo, so no other command can write the folder between a task and
+    the undo of a later failure. Taking a folder's lock the first time also removes what killed
+    writers left in it (:func:`sweep_stale`); without ``flock`` (Windows, some network file
+    systems) the command runs unlocked and sweeps nothing, since another machine may be at work.
 
     Raises
     ------
     core.errors.EnvironmentProblem
         Another process holds the lock: another tidal command is writing the folder.
     """
-    try:
-        import fcntl
-    except ImportError:   # pragma: no cover - Windows
-        yield
-        return
-    path = Path(os.path.abspath(folder))
-    with _held_guard:
-        held = _held_locks.get(path)
-        if held is not None:
-            held[1] += 1
-    if held is None:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EINVAL):
-                pass   # a file system without flock (some network mounts): run unlocked, as on Windows
-            else:
-                os.close(fd)
-                if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                    raise EnvironmentProblem(field, "not be in use by another tidal command (wait for it to "
-                                                    "finish)", Path(folder).as_posix()) from None
-                raise
-        with _held_guard:
-            _held_locks[path] = [fd, 1]
-        sweep_stale(path, recursive=False)
+    key = _acquire(Path(folder), field)
+    entry = _journal.get()
     try:
         yield
     finally:
-        with _held_guard:
-            held = _held_locks[path]
-            held[1] -= 1
-            last = held[1] == 0
-            if last:
-                del _held_locks[path]
-        if last:
-            os.close(held[0])   # closing the descriptor releases the lock
+        if entry is not None:
+            entry.hold(key)
+        else:
+            _release(key)
 
 
 class OutputDir:
@@ -351,17 +401,19 @@ class OutputDir:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if exc_type is None:
+        failed = exc_type is not None
+        try:
+            if not failed:
+                try:
+                    self._publish()
+                except BaseException:
+                    failed = True
+                    raise
+        finally:   # whatever arrives meanwhile (a signal), the staging goes and the journal closes
             try:
-                self._publish()
-            except BaseException:
                 self._discard()
-                self._end(failed=True)
-                raise
-            self._end(failed=False)
-        else:
-            self._discard()
-            self._end(failed=True)
+            finally:
+                self._end(failed=failed)
 
     def _end(self, failed: bool) -> None:
         """Close this folder's own journal (undoing it on failure); a command-wide one stays open."""
@@ -430,7 +482,7 @@ class OutputDir:
 
 
 def replace_text(path: str | Path, text: str) -> Path:
-    """Write a UTF-8 text file through a hidden temporary sibling (``.<name>.tmp``) and a rename, so a
+    """Write a UTF-8 text file through a hidden temporary sibling (``.tidal-staging-tmp-<name>``) and a rename, so a
     reader never sees half of it; :func:`sweep_stale` removes what a killed writer left.
 
     The old file is noted in the command's journal first. A link at ``path`` is replaced by the file,
@@ -439,7 +491,7 @@ def replace_text(path: str | Path, text: str) -> Path:
     """
     path = Path(path)
     make_folder(path.parent)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f"{TMP_PREFIX}{path.name}")
     tmp.unlink(missing_ok=True)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
     with open(fd, "w", encoding="utf-8", newline="\n") as fh:
@@ -450,13 +502,14 @@ def replace_text(path: str | Path, text: str) -> Path:
 
 
 def sweep_stale(root: str | Path, recursive: bool = True) -> list[Path]:
-    """Remove what killed writers left under ``root``: staging folders (``.tidal-staging-*``, journal
-    backups included) and hidden temporary files (``.<name>.tmp``), which a process killed with
-    SIGKILL cannot clean up.
+    """Remove what killed writers left under ``root``: everything named ``.tidal-staging-*`` (staging
+    folders, journal backups, text files half-written by :func:`replace_text`), which a process
+    killed with SIGKILL cannot clean up. Nothing else: a user's own hidden files stay.
 
     Call it only when no writer can be at work there (the folder's lock is held, or every task of
-    the command has finished): a live writer's staging folder looks the same. ``recursive=False``
-    sweeps ``root`` itself only (where its own writers stage). Returns what was removed.
+    the command has finished): a live writer's staging folder looks the same. The backups of
+    journals open in this process are never removed. ``recursive=False`` sweeps ``root`` itself
+    only (where its own writers stage). Returns what was removed.
     """
     removed = []
     root = Path(root)
@@ -464,13 +517,13 @@ def sweep_stale(root: str | Path, recursive: bool = True) -> list[Path]:
         return removed
     find = root.rglob if recursive else root.glob
     for path in sorted(find(STAGING_PREFIX + "*")):
+        if Path(os.path.realpath(path)) in _live_backups:
+            continue
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)
-            removed.append(path)
-    for path in sorted(find(".*.tmp")):
-        if path.is_file() or path.is_symlink():
+        else:
             path.unlink(missing_ok=True)
-            removed.append(path)
+        removed.append(path)
     return removed
 
 

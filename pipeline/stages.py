@@ -402,9 +402,9 @@ class Manifest:
         if path.is_file():
             try:
                 data = json.loads(path.read_text())
-                if data.get("format") == MANIFEST_FORMAT:
-                    self.stages = dict(data.get("stages", {}))
-            except (ValueError, AttributeError):
+                if isinstance(data, dict) and data.get("format") == MANIFEST_FORMAT:
+                    self.stages = _valid_stages(data.get("stages"))
+            except (ValueError, OSError):
                 self.stages = {}   # unreadable: every stage reruns
 
     def is_current(self, stage: str, key: str) -> bool:
@@ -439,6 +439,20 @@ class Manifest:
                      json.dumps({"format": MANIFEST_FORMAT, "stages": self.stages}, sort_keys=True, indent=2) + "\n")
 
 
+def _valid_stages(stages: Any) -> dict[str, dict]:
+    """The entries of a manifest's ``stages`` that have the form tidal writes (a key and a table of
+    file names to hex digests); anything else (a damaged or hand-edited manifest) is dropped, so its
+    stage reruns."""
+    if not isinstance(stages, dict):
+        return {}
+    valid = {}
+    for name, entry in stages.items():
+        if (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("outputs"), dict)
+                and all(isinstance(k, str) and isinstance(v, str) for k, v in entry["outputs"].items())):
+            valid[name] = {"key": entry["key"], "outputs": dict(entry["outputs"])}
+    return valid
+
+
 def export_manifest_files(folder: str | Path) -> dict[str, str]:
     """The files (name → SHA-256) an earlier export recorded in ``folder``'s export manifest; {} when none."""
     path = Path(folder) / EXPORT_MANIFEST_FILE
@@ -446,7 +460,9 @@ def export_manifest_files(folder: str | Path) -> dict[str, str]:
         files = json.loads(path.read_text()).get("files", {}) if path.is_file() else {}
     except (ValueError, AttributeError, OSError):
         files = {}
-    return files if isinstance(files, dict) else {}
+    if not isinstance(files, dict):
+        return {}
+    return {k: v for k, v in files.items() if isinstance(k, str) and isinstance(v, str)}
 
 
 def check_unchanged(folder: str | Path, names: Iterable[str], recorded: Mapping[str, str]) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -18,7 +19,7 @@ import pytest
 from conftest import make_tiny_clip
 
 from pipeline.cli import main
-from pipeline.outputs import STAGING_PREFIX
+from pipeline.outputs import STAGING_PREFIX, TMP_PREFIX
 
 SHORT = ["--seconds", "10", "--fps", "30", "--quiet"]
 QUICK_SIM = ["--style", "panting", "--seconds", "1", "--warmup", "0", "--fps", "30", "--quiet"]
@@ -205,10 +206,10 @@ def test_linked_run_log_and_manifest_temporary_are_not_written_through(tmp_path,
     assert "run.log" in one_error_line(capsys)
     assert target.read_text() == "precious\n"
     (out / "run.log").unlink()
-    (out / ".manifest.json.tmp").symlink_to(target)
+    (out / f"{TMP_PREFIX}manifest.json").symlink_to(target)   # where the manifest is written first
     assert main(["run", "--out", str(out), *SHORT]) == 0
     assert target.read_text() == "precious\n"
-    assert not (out / ".manifest.json.tmp").exists()
+    assert not os.path.lexists(out / f"{TMP_PREFIX}manifest.json")
 
 
 # ---- item 8: the folder's lock ----------------------------------------------------------------
@@ -332,9 +333,119 @@ def test_a_killed_commands_backups_sit_where_the_next_command_sweeps(tmp_path, c
     token = outputs._journal.set(outputs.Journal())   # a command's journal ...
     with outputs.OutputDir(out) as staged:
         staged.write_text("vat/notes.txt", "new\n")
-    outputs._journal.reset(token)                      # ... whose process died: no undo, no commit
+    outputs._journal.reset(token)                      # ... whose process died: no undo, no commit,
+    outputs._live_backups.clear()                      # and its record of live backups died with it
     left = [p for p in out.rglob(STAGING_PREFIX + "*")]
     assert left and all(p.parent == out for p in left), left
     assert main(["export", "--clip", str(clip_file), "--out", str(out), "--quiet"]) == 0
     assert [p for p in out.rglob(STAGING_PREFIX + "*")] == []
     assert (out / "vat" / "notes.txt").read_text() == "new\n"
+
+
+
+# ---- found in review ----------------------------------------------------------------------------
+
+def _lock_is_free(folder: Path) -> bool:
+    """Whether another process could take the folder's lock now."""
+    probe = subprocess.run([sys.executable, "-c", (
+        "import fcntl, os, sys\n"
+        f"fd = os.open({str(folder)!r}, os.O_RDONLY)\n"
+        "try:\n    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\nexcept OSError:\n    sys.exit(1)\n")])
+    return probe.returncode == 0
+
+
+def test_a_command_keeps_its_folders_locked_and_its_backups_until_it_ends(tmp_path):
+    """Two tasks into one folder within one command (as tidal apply's clip stages): the second
+    task's lock must not sweep the first one's backups, and the folder stays locked through the
+    undo of a later failure, so no other command can write in between."""
+    import pipeline.outputs as outputs
+
+    (tmp_path / "a.txt").write_text("old a\n")
+    (tmp_path / "b.txt").write_text("old b\n")
+    with pytest.raises(RuntimeError):
+        with outputs.journal():
+            for name in ("a.txt", "b.txt"):   # two tasks, each taking the folder's lock
+                with outputs.folder_lock(tmp_path), outputs.OutputDir(tmp_path) as out:
+                    out.write_text(name, "new\n")
+            assert not _lock_is_free(tmp_path)
+            raise RuntimeError("a later task fails")
+    assert (tmp_path / "a.txt").read_text() == "old a\n" and (tmp_path / "b.txt").read_text() == "old b\n"
+    assert _lock_is_free(tmp_path)
+    assert outputs._held_locks == {}
+
+
+def test_a_failed_sweep_does_not_keep_the_lock(tmp_path, monkeypatch):
+    import pipeline.outputs as outputs
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt()
+
+    monkeypatch.setattr(outputs, "sweep_stale", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with outputs.folder_lock(tmp_path):
+            pass
+    assert outputs._held_locks == {} and _lock_is_free(tmp_path)
+
+
+def test_one_folder_by_two_spellings_is_one_lock(tmp_path, clip_file, monkeypatch, capsys):
+    """``link/../res`` is where the kernel puts it (``elsewhere/res``), and locked once."""
+    import pipeline.outputs as outputs
+
+    (tmp_path / "elsewhere" / "sub").mkdir(parents=True)
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere" / "sub", target_is_directory=True)
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "--clip", str(clip_file), "--out", "link/../res", "--quiet"]) == 0
+    assert (tmp_path / "elsewhere" / "res" / "breath.glb").is_file()
+    with outputs.folder_lock(tmp_path / "elsewhere" / "res"), outputs.folder_lock("link/../res"):
+        assert len(outputs._held_locks) == 1
+
+
+def test_a_users_hidden_files_survive_the_sweep(tmp_path, clip_file):
+    (tmp_path / ".draft.tmp").write_text("notes\n")
+    assert main(["export", "--clip", str(clip_file), "--quiet"]) == 0   # into the clip's own folder
+    assert (tmp_path / ".draft.tmp").read_text() == "notes\n"
+
+
+def test_a_damaged_manifest_means_rerun_not_traceback(tmp_path):
+    from pipeline.stages import Manifest
+
+    for stages in ([1], {"simulate": "x"}, {"x": {"outputs": [1]}}, {"x": {"key": 3, "outputs": {}}}):
+        (tmp_path / "manifest.json").write_text(json.dumps({"format": "tidal.manifest/1", "stages": stages}))
+        manifest = Manifest(tmp_path)
+        assert manifest.stages == {} and manifest.recorded() == {}
+        assert not manifest.is_current("simulate", "k")
+    good = {"simulate": {"key": "k", "outputs": {"recording.npz": "ab"}}, "bad": {"key": "k", "outputs": [1]}}
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": "tidal.manifest/1", "stages": good}))
+    assert list(Manifest(tmp_path).stages) == ["simulate"]
+
+
+def test_a_fifo_where_the_log_goes_is_refused(tmp_path):
+    from core.errors import InputError
+    from pipeline.logs import run_log
+
+    os.mkfifo(tmp_path / "run.log")
+    with pytest.raises(InputError, match="regular file"):
+        with run_log(tmp_path / "run.log"):
+            pass
+
+
+def test_a_closed_stdout_is_quiet(tmp_path, clip_file):
+    """``tidal export ... | reader`` whose reader has left: no logging tracebacks on stderr."""
+    cmd = (f"{sys.executable} -m pipeline.cli export --clip {clip_file} --out {tmp_path / 'out'} "
+           "| (exec 0<&-; true)")
+    done = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, cwd=Path(__file__).parents[1])
+    assert "Traceback" not in done.stderr and "Logging error" not in done.stderr, done.stderr
+
+
+@pytest.mark.slow
+def test_simulate_into_a_run_folder_respects_edits_and_forgets_what_it_replaces(tmp_path, capsys, reference_run):
+    from pipeline.stages import Manifest
+
+    out = copy_of(reference_run, tmp_path / "run")
+    (out / "metrics.json").write_text("{}\n")   # the user's edit
+    argv = ["simulate", "--seconds", "10", "--fps", "30", "--quiet", "--out", str(out)]
+    assert main(argv) == 2
+    assert "metrics.json" in one_error_line(capsys)
+    assert main([*argv, "--force"]) == 0
+    # tidal run's cached simulate stage no longer describes these files: it will rerun, not refuse
+    assert "simulate" not in Manifest(out).stages and "secondary" in Manifest(out).stages
