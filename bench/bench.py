@@ -86,8 +86,9 @@ breath_space_no_volume
     reported as failed.
 library_peak_client_mib
     The peak memory (max RSS, MiB) of the ``tidal library`` client process alone, from
-    ``os.wait4``'s ``ru_maxrss``: with ``--scheduler`` the client starts no processes, so this is
-    its own; the scheduler's and workers' memory is not in it.
+    ``os.wait4``'s ``ru_maxrss`` in a small launcher (:data:`PEAK_LAUNCHER`; forked from the bench
+    itself it would count the bench's own pages): with ``--scheduler`` the client starts no
+    processes, so this is its own; the scheduler's and workers' memory is not in it.
 library_single_run_s, library_warm_run_s
     One run like the library's, alone (style, seconds and fps from the preset's ``[breath_space]``
     entry: casual, 12 s, 30 fps): ``tidal simulate --style casual --seconds 12 --fps 30 --out TMP
@@ -424,24 +425,46 @@ def process_lines(model, style) -> list[tuple[str, str]]:
 MEMORY_SECONDS = (10.0, 600.0)   #: recorded seconds of the start-up and the long peak-memory runs
 
 
+# Runs a command as its child and writes the child's max RSS (``os.wait4``) into a file. A process
+# forked from the bench itself would count the bench's own resident pages (hundreds of MB by then)
+# in its max RSS, since the fork shares them until the exec; forked from this small launcher, the
+# child's peak is its own. SIGTERM to the launcher stops the child too.
+PEAK_LAUNCHER = (
+    "import os, signal, subprocess, sys\n"
+    "proc = subprocess.Popen(sys.argv[2:])\n"
+    "signal.signal(signal.SIGTERM, lambda *_: proc.kill())\n"
+    "_, status, usage = os.wait4(proc.pid, 0)\n"
+    "open(sys.argv[1], 'w').write(str(usage.ru_maxrss))\n"
+    "sys.exit(os.waitstatus_to_exitcode(status))\n")
+
+
+def with_peak_report(args: list[str], report: Path) -> list[str]:
+    """``args`` run through :data:`PEAK_LAUNCHER`, which writes their max RSS into ``report``."""
+    return [sys.executable, "-c", PEAK_LAUNCHER, str(report), *args]
+
+
+def peak_mib(report: Path) -> float:
+    """The max RSS [MiB] a :func:`with_peak_report` run wrote (``ru_maxrss``: KiB on Linux, bytes on macOS)."""
+    return int(report.read_text()) / (1024 * 1024 if sys.platform == "darwin" else 1024)
+
+
 def _peak_process_mib(args: list[str], folder: Path) -> float:
-    """Peak memory [MiB] of one whole process (its max RSS, from ``os.wait4``), which must succeed."""
+    """Peak memory [MiB] of one whole process, which must succeed."""
     import subprocess
 
-    proc = subprocess.Popen(args, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
+    report = folder / "peak-rss.txt"
+    proc = subprocess.run(with_peak_report(args, report), cwd=folder, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL)
     if proc.returncode != 0:
         raise subprocess.CalledProcessError(proc.returncode, args)
-    # ru_maxrss is KiB on Linux, bytes on macOS
-    return usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+    return peak_mib(report)
 
 
 def memory_lines() -> list[tuple[str, str]]:
     """Peak memory of whole ``tidal simulate`` processes against the recording they write, one run each.
 
     simulate_10s_peak_mib
-        The peak memory (max RSS, MiB, from ``os.wait4``) of ``tidal simulate --style casual
+        The peak memory (max RSS, MiB, from ``os.wait4`` in a small launcher) of ``tidal simulate --style casual
         --seconds 10`` into a new folder: the start-up baseline (imports, model, kernels, a small
         recording).
     simulate_600s_peak_mib, simulate_600s_file_mib
@@ -794,12 +817,12 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
             out = folder / "library"
             workers_cpu = [_cpu_s(p.pid) for p in procs[1:]]
             started = time.perf_counter()
-            proc = start([*tidal, "library", *source, "--scheduler", address, "--out", str(out), "--quiet"],
-                         "library.log")
-            watchdog = threading.Timer(LIBRARY_TIMEOUT_S, proc.kill)
+            proc = start(with_peak_report([*tidal, "library", *source, "--scheduler", address, "--out", str(out),
+                                           "--quiet"], folder / "library-peak-rss.txt"), "library.log")
+            watchdog = threading.Timer(LIBRARY_TIMEOUT_S, proc.terminate)
             watchdog.start()
             try:
-                _, status, usage = os.wait4(proc.pid, 0)
+                _, status, _ = os.wait4(proc.pid, 0)
             finally:
                 watchdog.cancel()
             library_s = time.perf_counter() - started
@@ -816,8 +839,7 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
         runs = len(rows)
         failed = sum(1 for row in rows if row["status"] == "failed")
         no_volume = sum(1 for row in rows if (row.get("metrics") or {}).get("tidal_volume_l") is None)
-        # ru_maxrss is KiB on Linux, bytes on macOS
-        peak_mib = usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+        client_peak_mib = peak_mib(folder / "library-peak-rss.txt")
 
     per_worker = LIBRARY_WORKERS * library_s
     busy = [] if None in workers_cpu else [("library_workers_busy", fmt(sum(workers_cpu) / per_worker))]
@@ -828,7 +850,7 @@ def library_lines(spec: str | Path | None = None) -> list[tuple[str, str]]:
         ("breath_space_failed", str(failed)),
         ("breath_space_no_volume", str(no_volume)),
         ("library_cluster_start_s", fmt(cluster_start_s)),
-        ("library_peak_client_mib", fmt(peak_mib)),
+        ("library_peak_client_mib", fmt(client_peak_mib)),
         ("library_single_run_s", fmt(t_single)),
         ("library_warm_run_s", fmt(t_warm)),
         ("library_efficiency", fmt(runs * t_single / per_worker)),
