@@ -226,7 +226,12 @@ def make_folder(folder: str | Path, field: str = "out") -> Path:
         probe = probe.parent
     try:
         for path in reversed(missing):
-            path.mkdir()
+            try:
+                path.mkdir()
+            except FileExistsError:
+                if path.is_dir():
+                    continue   # another process (a Dask worker of the same library) made it meanwhile
+                raise
             entry = _journal.get()
             if entry is not None:
                 entry.created(path)

@@ -122,3 +122,21 @@ def test_a_signal_during_undo_waits_until_every_file_is_back(tmp_path, monkeypat
     for name in ("a.txt", "b.txt", "c.txt"):
         assert (tmp_path / name).read_text() == f"old {name}\n"
     assert not list(tmp_path.glob(outputs.STAGING_PREFIX + "*"))
+
+
+def test_folders_made_at_once_by_two_writers(tmp_path, monkeypatch):
+    """A parent folder another process creates between the check and the mkdir (two Dask workers
+    starting runs side by side) is taken as it is, not refused."""
+    from pathlib import Path
+
+    from pipeline.outputs import make_folder
+
+    real_mkdir = Path.mkdir
+
+    def racing_mkdir(self, *args, **kwargs):
+        if self.name == "runs" and not self.exists():
+            real_mkdir(self)   # the other worker wins the race
+        return real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", racing_mkdir)
+    assert make_folder(tmp_path / "runs" / "space" / "one").is_dir()
