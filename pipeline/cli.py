@@ -21,7 +21,6 @@ import contextlib
 import dataclasses
 import errno
 import os
-import re
 import signal
 import sys
 import threading
@@ -34,7 +33,7 @@ from core.limits import MAX_CLIP_FPS, MAX_FRAMES, MAX_LOCAL_WORKERS, MAX_SIMULAT
 
 from . import config
 from .logs import console
-from .outputs import journal
+from .outputs import folder_name, journal
 from .tables import format_table
 
 PROG = "tidal"
@@ -62,7 +61,6 @@ FLAG_OF_FIELD = {"seconds": "--seconds", "fps": "--fps", "warmup": "--warmup", "
                  "character.rig": "--rig", "character.weights": "--weights", "motion": "--motion",
                  "joint_map": "--joint-map", "breath": "--breath"}
 
-_UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")  # a style name used as a folder name
 
 
 class UsageError(Exception):
@@ -330,7 +328,7 @@ def _simulation_values(args: argparse.Namespace, default_seconds: float) -> tupl
 
 def _folder_name(style_name: str) -> str:
     # A user style may be named anything; keep the default folder a single safe path component.
-    return _UNSAFE_FOLDER_CHARS.sub("_", style_name).strip("._") or "style"
+    return folder_name(style_name)
 
 
 # --------------------------------------------------------------------------------------------

@@ -46,7 +46,7 @@ from core.validate import is_finite_number
 from sim.control import MAX_NAME_CHARS
 
 from . import config as cfg_io
-from .outputs import replace_text
+from .outputs import folder_name, replace_text
 from .stages import (
     CLIP_FILE,
     LIBRARY_BASIS_FILE,
@@ -85,7 +85,6 @@ METRIC_KEYS = ("tidal_volume_l", "breath_rate_bpm", "peak_inspiratory_flow_l_s",
 #: (e.g. West, Respiratory Physiology: The Essentials; Guyton & Hall, Textbook of Medical Physiology)
 ADULT_RANGE_L = (0.4, 1.0)
 NORMAL_AVERAGE_L = 0.5
-_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 _NOT_IDENTIFIER = re.compile(r"[^A-Za-z0-9_]+")
 
 
@@ -256,7 +255,7 @@ def _format(value: Any) -> str:
 
 
 def _safe(text: str) -> str:
-    return _UNSAFE.sub("_", text).strip("._") or "run"
+    return folder_name(text, "run")
 
 
 def _toml_value(value: Any) -> str:

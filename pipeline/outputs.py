@@ -23,6 +23,7 @@ import errno
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import threading
@@ -207,7 +208,16 @@ def _keep(target: Path, *, copy: bool = False, root: Path | None = None) -> None
 
 
 # --------------------------------------------------------------------------------------------
-# Folders: creating them, links inside them, their lock
+# Folders: naming and creating them, links inside them, their lock
+
+_UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def folder_name(text: str, default: str = "style") -> str:
+    """``text`` (a style's, a run's or a file's name) as one safe path component: runs of other
+    characters become ``_``, leading and trailing dots and underscores go (no ``..``, no hidden
+    folder); ``default`` when nothing is left."""
+    return _UNSAFE_FOLDER_CHARS.sub("_", text).strip("._") or default
 
 
 def make_folder(folder: str | Path, field: str = "out") -> Path:

@@ -6,7 +6,6 @@ messages are the request's own (``seconds``, ``fps``); the command line names th
 from __future__ import annotations
 
 import dataclasses
-import re
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +15,7 @@ from core.limits import MAX_FRAMES, MAX_SIMULATED_S, MAX_SIMULATION_STEPS
 
 from .config import SKIN_PREFIX
 from .logs import run_log, stage_logger
+from .outputs import folder_name
 from .stages import (
     ALL_VOLUMES_PLOT_FILE,
     CLIP_FILE,
@@ -28,7 +28,6 @@ from .stages import (
     task,
 )
 
-_UNSAFE_FOLDER_CHARS = re.compile(r"[^A-Za-z0-9_.-]+")  # as the command line names a style's folder
 _IMPACT_FPS = 60.0   #: the impact scenario's sampling rate (sim.scenarios.run_impact's default, the stage's)
 
 
@@ -284,7 +283,7 @@ def apply_plan(out: str | Path, config: RunConfig, files: dict[str, Path], breat
             clip = Path(breath)
         else:
             # the style's name (a user's style file says it) as one safe path component under clip_root
-            folder = Path(clip_root) / (_UNSAFE_FOLDER_CHARS.sub("_", name).strip("._") or "style")
+            folder = Path(clip_root) / folder_name(name)   # as the command line names a style's folder
             style_config = with_baseline(dataclasses.replace(config, style=breath, baseline=None))
             check_run(style_config)
             tasks += [task(stage, folder, style_config) for stage in ("simulate", "secondary", "skin", "offsets")]
