@@ -74,10 +74,14 @@ def _first_non_finite(values: np.ndarray) -> float:
     return float(values[~np.isfinite(values)].flat[0])
 
 
-def _per_frame(field: str, values: np.ndarray, frame_count: int, trailing: tuple[int, ...] | None = None
-               ) -> np.ndarray:
-    """``values`` as a finite float64 array with ``frame_count`` rows (and the given trailing shape)."""
-    values = np.asarray(values, dtype=np.float64)
+def _per_frame(field: str, values: np.ndarray, frame_count: int, trailing: tuple[int, ...] | None = None,
+               keep_float32: bool = False) -> np.ndarray:
+    """``values`` as a finite float64 array with ``frame_count`` rows (and the given trailing shape).
+
+    With ``keep_float32`` a float32 array is returned as it is, not copied: for values that only
+    reach :func:`_spline_at`, which widens the samples it uses (exactly) to float64.
+    """
+    values = _floats(values, keep_float32)
     if values.ndim < 1 or values.shape[0] != frame_count:
         raise invalid(field, f"have one entry per sample time ({frame_count})", values.shape)
     if trailing is not None and values.shape[1:] != trailing:
@@ -91,9 +95,20 @@ def _shape_text(shape: tuple) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ")"
 
 
+def _floats(values: np.ndarray, keep_float32: bool) -> np.ndarray:
+    values = np.asarray(values)
+    if keep_float32 and values.dtype == np.float32:
+        return values
+    return np.asarray(values, dtype=np.float64)
+
+
 def _frames_of_points(field: str, points: np.ndarray, frame_count: int) -> np.ndarray:
-    """``points`` as a finite float64 (F, V, 3) array."""
-    points = np.asarray(points, dtype=np.float64)
+    """``points`` as a finite (F, V, 3) array: float32 as given, anything else as float64.
+
+    Points only reach :func:`_spline_at`, which widens the samples it uses to float64 (exactly), so
+    a long float32 skin is never copied whole into float64.
+    """
+    points = _floats(points, keep_float32=True)
     if points.ndim != 3 or points.shape[0] != frame_count or points.shape[2] != 3:
         raise invalid(field, f"have shape ({frame_count}, V, 3)", points.shape)
     if not np.all(np.isfinite(points)):
@@ -266,7 +281,7 @@ def _spline_at(values: np.ndarray, times: np.ndarray, query: np.ndarray) -> np.n
     lo = max(0, int(np.searchsorted(times, query.min(), side="right")) - 1 - SPLINE_MARGIN_SAMPLES)
     hi = min(times.size, int(np.searchsorted(times, query.max(), side="left")) + 1 + SPLINE_MARGIN_SAMPLES)
     span_times = times[lo:hi]
-    flat = values[lo:hi].reshape(hi - lo, -1)
+    flat = values[lo:hi].reshape(hi - lo, -1).astype(np.float64, copy=False)   # float32 widens exactly
     # Rounding may put a query a hair outside the samples; clamp instead of extrapolating.
     query = np.clip(query, span_times[0], span_times[-1])
     if span_times.size < 3:
@@ -293,7 +308,7 @@ def _resample_with_closure(values: np.ndarray, times: np.ndarray, t_start: float
                            fps: float) -> tuple[np.ndarray, np.ndarray]:
     """Loop frames (n, ...) of per-frame ``values`` and their value at t_start + period_s (...)."""
     times = _sample_times(times)
-    values = _per_frame("values", values, times.size)
+    values = _per_frame("values", values, times.size, keep_float32=True)
     t_start = _caller_value(val.check_number, "t_start", t_start)
     period_s = _caller_value(val.positive, "period_s", period_s)
     _check_span(times, t_start, period_s)
@@ -338,7 +353,7 @@ def resample_loop(points: np.ndarray, times: np.ndarray, t_start: float, period_
 
     Parameters
     ----------
-    points : (F, V, 3) float64 [m]
+    points : (F, V, 3) float32 or float64 [m]
         At ``times``.
     times : (F,) float64 [s]
     t_start : float [s]
@@ -537,10 +552,10 @@ def make_loop(points: np.ndarray, normals: np.ndarray, du: np.ndarray, times: np
 
     Parameters
     ----------
-    points : (F, V, 3) float64 [m]
-    normals : (F, V, 3) float64
+    points : (F, V, 3) float32 or float64 [m]
+    normals : (F, V, 3) float32 or float64
         Unit normals.
-    du : (F, V, 3) float64
+    du : (F, V, 3) float32 or float64
         Around-the-torso surface derivative.
     times : (F,) float64 [s]
     lung_volume : (F,) float64 [l]

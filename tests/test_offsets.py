@@ -280,3 +280,19 @@ def test_make_loop_is_deterministic():
                  "normal_offsets", "tangent_frames", "lung_volume_l"):
         assert getattr(first, name).tobytes() == getattr(second, name).tobytes(), name
     assert (first.t_start, first.seam_mm) == (second.t_start, second.seam_mm)
+
+
+def test_float32_frames_give_the_loop_of_their_float64_widening():
+    """A float32 skin (as skin.npz stores it) is not copied whole into float64: the splines widen
+    only the samples they use. Widening float32 is exact, so the loop is bit for bit the loop of
+    the widened skin, and it is float64."""
+    times = sample_times()
+    points, normals, du, volume = cylinder(times, PERIOD_S)
+    narrow = [np.asarray(a, dtype=np.float32) for a in (points, normals, du)]
+    from_narrow = make_loop(*narrow, times, volume, PERIOD_S, FPS)
+    from_wide = make_loop(*(a.astype(np.float64) for a in narrow), times, volume, PERIOD_S, FPS)
+    for name in ("rest_points", "frames", "offsets", "tangent_offsets", "rest_normals",
+                 "normal_offsets", "tangent_frames", "lung_volume_l"):
+        assert getattr(from_narrow, name).dtype == np.float64, name
+        assert getattr(from_narrow, name).tobytes() == getattr(from_wide, name).tobytes(), name
+    assert (from_narrow.t_start, from_narrow.seam_mm) == (from_wide.t_start, from_wide.seam_mm)
