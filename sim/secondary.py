@@ -46,6 +46,7 @@ SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 #: s on the recording's first pose before following it: the arms sag under their weight and the soft
 #: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
 SETTLE_S = 6.0
+VOLUME_BLOCK_FRAMES = 256  #: frames per block of the volume check after the run (bounds its temporaries)
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:
@@ -439,11 +440,15 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
                 mocap_pos[mocap_rows] = poses[s]
                 mocap_quat[mocap_rows] = turns[s]
                 step()
-    for b, (n, _, _) in enumerate(soft_offset):   # every frame's volume at once: signed_volume's arithmetic
+    # Every frame's volume, VOLUME_BLOCK_FRAMES frames at a time (signed_volume's arithmetic): the
+    # blocks' temporaries stay small, where the whole run's would be fresh memory, slow to touch.
+    for b, (n, _, _) in enumerate(soft_offset):
         faces = soft_faces_list[b]
-        corners = [soft_frames[:, faces[:, i]] for i in range(3)]
-        volumes = np.einsum("fij,fij->fi", corners[0], np.cross(corners[1], corners[2])).sum(axis=1) / 6.0
-        vol_err[n] = max(vol_err[n], float(np.max(np.abs(volumes / rest_volumes[b] - 1.0))))
+        for first in range(0, len(times), VOLUME_BLOCK_FRAMES):
+            block = soft_frames[first:first + VOLUME_BLOCK_FRAMES]
+            corners = [block[:, faces[:, i]] for i in range(3)]
+            volumes = np.einsum("fij,fij->fi", corners[0], np.cross(corners[1], corners[2])).sum(axis=1) / 6.0
+            vol_err[n] = max(vol_err[n], float(np.max(np.abs(volumes / rest_volumes[b] - 1.0))))
     meshes = {n: (out[n], soft_faces_list[b] - start) for b, (n, start, _) in enumerate(soft_offset)}
     return SecondaryRecording(time=times.copy(), meshes=meshes, arm_body_names=tuple(arm_names),
                               arm_positions=arm_pos, arm_quaternions=arm_quat, volume_error_max=vol_err)
