@@ -38,6 +38,7 @@ TIME_TOLERANCE_S = 1e-9
 #: sample, so 16 samples leave the end conditions ~1e-9 of the data's scale away from the span:
 #: the result is the full-data spline to rounding, at a cost that does not grow with the recording.
 SPLINE_MARGIN_SAMPLES = 16
+SPLINE_BLOCK_COLUMNS = 1024   #: columns (coordinates of vertices) per spline, bounding its temporaries
 
 #: A du whose component perpendicular to the normal is below this fraction of its length is taken
 #: as parallel to the normal: normalising such a remainder would amplify rounding noise into an
@@ -281,15 +282,21 @@ def _spline_at(values: np.ndarray, times: np.ndarray, query: np.ndarray) -> np.n
     lo = max(0, int(np.searchsorted(times, query.min(), side="right")) - 1 - SPLINE_MARGIN_SAMPLES)
     hi = min(times.size, int(np.searchsorted(times, query.max(), side="left")) + 1 + SPLINE_MARGIN_SAMPLES)
     span_times = times[lo:hi]
-    flat = values[lo:hi].reshape(hi - lo, -1).astype(np.float64, copy=False)   # float32 widens exactly
+    flat = values[lo:hi].reshape(hi - lo, -1)
     # Rounding may put a query a hair outside the samples; clamp instead of extrapolating.
     query = np.clip(query, span_times[0], span_times[-1])
     if span_times.size < 3:
         # Too few samples for a cubic: interpolate linearly (only reachable with 2-sample input).
         columns = [np.interp(query, span_times, flat[:, j]) for j in range(flat.shape[1])]
         result = np.stack(columns, axis=1) if columns else np.empty((query.size, 0))
-    else:
-        result = CubicSpline(span_times, flat, axis=0)(query)
+        return result.reshape((query.size,) + values.shape[1:])
+    # Column by column the spline is independent (one tridiagonal matrix for every column, and
+    # each coefficient and value is elementwise per column), so blocks of columns give the bits of
+    # one spline over all of them, with temporaries (four coefficients per sample) a block in size.
+    result = np.empty((query.size, flat.shape[1]))
+    for first in range(0, flat.shape[1], SPLINE_BLOCK_COLUMNS):
+        block = flat[:, first:first + SPLINE_BLOCK_COLUMNS].astype(np.float64)   # float32 widens exactly
+        result[:, first:first + SPLINE_BLOCK_COLUMNS] = CubicSpline(span_times, block, axis=0)(query)
     return result.reshape((query.size,) + values.shape[1:])
 
 

@@ -296,3 +296,19 @@ def test_float32_frames_give_the_loop_of_their_float64_widening():
         assert getattr(from_narrow, name).dtype == np.float64, name
         assert getattr(from_narrow, name).tobytes() == getattr(from_wide, name).tobytes(), name
     assert (from_narrow.t_start, from_narrow.seam_mm) == (from_wide.t_start, from_wide.seam_mm)
+
+
+def test_spline_blocks_of_columns_give_the_bits_of_one_spline(monkeypatch):
+    """The loop's splines run over blocks of columns to bound their temporaries; each column's
+    spline is independent, so any block size gives the same bits."""
+    import skinning.offsets as offsets
+
+    times = sample_times()
+    inputs = cylinder(times, PERIOD_S)
+    monkeypatch.setattr(offsets, "SPLINE_BLOCK_COLUMNS", 10 ** 9)   # one spline over every column
+    whole = make_loop(*inputs[:3], times, inputs[3], PERIOD_S, FPS)
+    monkeypatch.setattr(offsets, "SPLINE_BLOCK_COLUMNS", 7)         # blocks that split vertices
+    blocked = make_loop(*inputs[:3], times, inputs[3], PERIOD_S, FPS)
+    for name in ("frames", "offsets", "tangent_offsets", "normal_offsets", "tangent_frames", "lung_volume_l"):
+        assert getattr(whole, name).tobytes() == getattr(blocked, name).tobytes(), name
+    assert whole.seam_mm == blocked.seam_mm
