@@ -202,6 +202,77 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
     return stop
 
 
+@njit(cache=True, fastmath=False, error_model="numpy")
+def record_frame(frame, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos, anchor_body, anchor_local,
+                 node_pos, node_vel, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
+                 chan_a, chan_r, thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation,
+                 contraction):
+    """A recorded frame's measurements, between its ``mj_step1`` and its forces, in one compiled call.
+
+    Moves every anchor (``anchor_kinematics``), then writes row ``frame`` of each recording array:
+    the thorax, gut and landmark points (float32 where the recording keeps float32), the lung volume
+    (``mesh_volume_indexed``), the rib joints' quaternions, the bodies' poses after the world's
+    (body 0), and the step's control signals. B bodies, A anchors, N nodes, T thorax nodes, L
+    landmarks.
+
+    Parameters
+    ----------
+    frame : int
+    xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel
+        As for :func:`sim.muscles.anchor_kinematics`; every anchor is moved.
+    xquat : (B, 4) float64
+    qpos : (Q,) float64
+        MuJoCo's state.
+    thorax_nodes : (T,) int64
+    thorax_faces : (M, 3) int64
+        The lung cavity's surface, over ``thorax_nodes``.
+    landmark_nodes : (L,) int64
+    rib_quat_index : (20, 4) int64
+        The rib ball joints' entries of ``qpos``.
+    chan_a, chan_r : (4,) float64
+        This step's control signals.
+    thorax : (F, T, 3) float32
+    gut : (F, G, 3) float32
+    lung : (F,) float64 [m^3]
+    rib_quats : (F, 20, 4) float64
+    body_pos : (F, B - 1, 3) float64
+    body_quat : (F, B - 1, 4) float64
+    marks : (F, L, 3) float64
+    activation, contraction : (F, 4) float64
+        Row ``frame`` of each is written.
+
+    Returns
+    -------
+    bool
+        Whether the nodes and ``qpos`` are finite (else the caller's check names what blew up).
+    """
+    n_anchor = anchor_body.shape[0]
+    anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel,
+                      n_anchor)
+    for k in range(thorax_nodes.shape[0]):
+        for c in range(3):
+            thorax[frame, k, c] = node_pos[thorax_nodes[k], c]
+    for g in range(gut.shape[1]):
+        for c in range(3):
+            gut[frame, g, c] = node_pos[n_anchor + g, c]
+    for k in range(landmark_nodes.shape[0]):
+        for c in range(3):
+            marks[frame, k, c] = node_pos[landmark_nodes[k], c]
+    lung[frame] = mesh_volume_indexed(node_pos, thorax_nodes, thorax_faces)
+    for r in range(rib_quat_index.shape[0]):
+        for c in range(4):
+            rib_quats[frame, r, c] = qpos[rib_quat_index[r, c]]
+    for b in range(body_pos.shape[1]):
+        for c in range(3):
+            body_pos[frame, b, c] = xpos[b + 1, c]
+        for c in range(4):
+            body_quat[frame, b, c] = xquat[b + 1, c]
+    for c in range(activation.shape[1]):
+        activation[frame, c] = chan_a[c]
+        contraction[frame, c] = chan_r[c]
+    return bool(np.all(np.isfinite(node_pos)) and np.all(np.isfinite(qpos)))
+
+
 class StepSignals:
     """The control signals of a run's steps, made one block of steps at a time as the run reaches them.
 
@@ -305,11 +376,12 @@ class Simulator:
         self._face_normals = np.zeros((len(self._faces), 3))
         self._thorax_faces = np.ascontiguousarray(model.thorax_faces, dtype=np.int64)
         self._thorax_nodes = np.ascontiguousarray(model.thorax_nodes, dtype=np.int64)
+        self._landmark_nodes = np.ascontiguousarray(model.landmark_nodes, dtype=np.int64)
         self._free = model.gut_free.astype(np.bool_)
         self._rootid = self.mj.body_rootid.astype(np.int64)
         self._args_state: TorsoState | None = None
         rib_qadr = np.array([self.mj.jnt_qposadr[self.mj.body_jntadr[b]] for b in model.rib_body_ids])
-        self._rib_quat_index = rib_qadr[:, None] + np.arange(4)[None, :]
+        self._rib_quat_index = np.ascontiguousarray(rib_qadr[:, None] + np.arange(4)[None, :], dtype=np.int64)
 
     def initial_state(self) -> TorsoState:
         """The rest state: MuJoCo's data after ``mj_forward``, the nodes at their rest positions, at rest."""
@@ -564,12 +636,11 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     frame_steps = frame_steps[frame_steps < n_total]
     n_frames = len(frame_steps)
 
-    n_anchor = model.anchor_count
     thorax = np.empty((n_frames, len(model.thorax_nodes), 3), dtype=np.float32)
     gut = np.empty((n_frames, model.gut_vertex_count, 3), dtype=np.float32)
     lung = np.empty(n_frames)
     gut_vol = np.empty(n_frames)
-    ribs = np.empty((n_frames, 20))
+    rib_quats = np.empty((n_frames, 20, 4))
     body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
     body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
     marks = np.empty((n_frames, len(model.landmark_nodes), 3))
@@ -588,6 +659,17 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     sim.step(warm, chan_a, chan_r, 0)
     sim.run_steps(warm, chan_a, chan_r, 1, 2)
     sim.lung_volume(state)
+
+    def frame_head(st: TorsoState) -> tuple:   # record_frame's arguments before the frame's signals
+        dd = st.data   # (MjData hands out a new view on every access: collected once)
+        return (dd.xpos, dd.xmat, dd.cvel, dd.subtree_com, sim._rootid, dd.xquat, dd.qpos, model.anchor_body,
+                model.anchor_local, st.node_pos, st.node_vel, sim._thorax_nodes, sim._thorax_faces,
+                sim._landmark_nodes, sim._rib_quat_index)
+
+    frame_tail = (thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction)
+    if n_frames:   # compiled (or loaded) here too; row 0 is written again at the first frame
+        record_frame(0, *frame_head(warm), chan_a[0], chan_r[0], *frame_tail)
+    head = frame_head(state)
 
     bar = None
     if progress:
@@ -621,18 +703,13 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
             break
         mujoco.mj_step1(m, d)
         state.time = n * dt
-        sim.anchor_positions(state)
-        sim.check_finite(state, strains=frame % strain_every == 0)
-        thorax[frame] = state.node_pos[model.thorax_nodes]
-        gut[frame] = state.node_pos[n_anchor:]
-        lung[frame] = sim.lung_volume(state)
-        ribs[frame] = sim.rib_angles_deg(state)
-        body_pos[frame] = d.xpos[1:]
-        body_quat[frame] = d.xquat[1:]
-        marks[frame] = state.node_pos[model.landmark_nodes]
         chan_a, chan_r, start = signals.rows(n)
-        activation[frame] = chan_a[n - start]
-        contraction[frame] = chan_r[n - start]
+        finite = record_frame(frame, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
+        strains = frame % strain_every == 0
+        if strains or not finite or bad_qacc.number:   # the full check names what blew up
+            sim.check_finite(state, strains=strains)
+        else:
+            sim._check_gut(state.time)
         sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
         gut_vol[frame] = sim._out[0]
         mujoco.mj_step2(m, d)
@@ -645,6 +722,9 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     sim.check_finite(state)
 
     frame_t = frame_steps * dt
+    # the rib angles of every frame at once: rib_angles_deg's arithmetic, elementwise per quaternion
+    ribs = np.degrees(rotation_angle_about(rib_quats.reshape(-1, 4), np.tile(model.rib_lift_axes, (n_frames, 1))))
+    ribs = ribs.reshape(n_frames, 20)
     return Recording(
         fps=float(fps), time=frame_t - warmup, lung_volume_l=lung * 1e3, gut_volume_l=gut_vol * 1e3,
         thorax_vertices=thorax, thorax_faces=model.thorax_faces.astype(np.int32), gut_vertices=gut,

@@ -2,12 +2,14 @@
 exactly what the same calls made one by one from Python give: every recorded array, bit for bit."""
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 import sim.simulate as simulate_module
+from core.rotations import rotation_angle_about
 from pipeline.config import load_style
-from sim.simulate import simulate
+from sim.simulate import Simulator, record_frame, simulate
 
 
 def test_mujoco_is_called_from_the_compiled_loop():
@@ -25,3 +27,57 @@ def test_the_compiled_loop_records_the_same_bits_as_python_steps(model, monkeypa
         a, b = getattr(compiled, name), getattr(stepped, name)
         assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
     assert np.ptp(compiled.lung_volume_l) > 0.0   # it breathed
+
+
+def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_by_one(model):
+    """``record_frame`` (the frame's measurements compiled into one call) against the Simulator's
+    own measurements and numpy's indexing, at several running states; the rib angles, taken from
+    the recorded quaternions after the run, against ``rib_angles_deg`` frame by frame."""
+    breath = load_style("casual")
+    sim = Simulator(model)
+    state = sim.initial_state()
+    frames = 4
+    t = np.arange(800) * model.timestep
+    chan_a, chan_r = breath.signals_with_activation_dynamics(t, model.activation_rise_s, model.activation_fall_s)
+    d = state.data
+    thorax = np.empty((frames, len(model.thorax_nodes), 3), dtype=np.float32)
+    gut = np.empty((frames, model.gut_vertex_count, 3), dtype=np.float32)
+    lung, rib_quats = np.empty(frames), np.empty((frames, 20, 4))
+    body_pos, body_quat = np.empty((frames, sim.mj.nbody - 1, 3)), np.empty((frames, sim.mj.nbody - 1, 4))
+    marks = np.empty((frames, len(model.landmark_nodes), 3))
+    activation, contraction = np.empty((frames, 4)), np.empty((frames, 4))
+    expected_ribs = []
+    for frame in range(frames):
+        sim.run_steps(state, chan_a, chan_r, 150 * frame, 150 * frame + 149)
+        n = 150 * frame + 149
+        mujoco.mj_step1(sim.mj, d)
+        reference = state.node_pos.copy()
+        sim.anchor_positions(state)
+        moved, moved_vel = state.node_pos.copy(), state.node_vel.copy()
+        state.node_pos[:] = reference   # record_frame moves the anchors itself
+        finite = record_frame(frame, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
+                              model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
+                              sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
+                              chan_a[n], chan_r[n], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
+                              activation, contraction)
+        assert finite
+        assert state.node_pos.tobytes() == moved.tobytes() and state.node_vel.tobytes() == moved_vel.tobytes()
+        assert thorax[frame].tobytes() == moved[model.thorax_nodes].astype(np.float32).tobytes()
+        assert gut[frame].tobytes() == moved[model.anchor_count:].astype(np.float32).tobytes()
+        assert marks[frame].tobytes() == moved[model.landmark_nodes].tobytes()
+        assert lung[frame] == sim.lung_volume(state)
+        assert body_pos[frame].tobytes() == d.xpos[1:].tobytes() and body_quat[frame].tobytes() == d.xquat[1:].tobytes()
+        assert activation[frame].tobytes() == chan_a[n].tobytes()
+        assert contraction[frame].tobytes() == chan_r[n].tobytes()
+        expected_ribs.append(sim.rib_angles_deg(state))
+        sim.forces_and_soft_step(state, chan_a, chan_r, n)
+        mujoco.mj_step2(sim.mj, d)
+    ribs = np.degrees(rotation_angle_about(rib_quats.reshape(-1, 4), np.tile(model.rib_lift_axes, (frames, 1))))
+    assert ribs.reshape(frames, 20).tobytes() == np.array(expected_ribs).tobytes()
+    assert np.ptp(np.array(expected_ribs)) > 0.0   # the ribs moved between the frames
+    state.node_pos[model.anchor_count, 0] = np.nan   # a gut point (anchors are recomputed from MuJoCo)
+    assert not record_frame(0, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
+                            model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
+                            sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
+                            chan_a[0], chan_r[0], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
+                            activation, contraction)
