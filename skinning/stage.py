@@ -359,7 +359,8 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
     style = BreathStyle.from_mapping(skin.meta["style"])
     try:
         # float32 as stored: make_loop widens only the samples its splines use (a breath), not the skin
-        loop = make_loop(skin.frames, skin.normals, skin.tangents, skin.time, skin.lung_volume_l, style.period_s, cfg.fps)
+        loop = make_loop(skin.frames, skin.normals, skin.tangents, skin.time, skin.lung_volume_l, style.period_s,
+                         cfg.fps)
     except ValueError as err:   # the breath does not repeat within the recording
         raise InputError("recording", "hold a whole breath from one end of exhale to the next", str(err)) from None
     basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
