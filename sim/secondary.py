@@ -46,6 +46,7 @@ SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 #: s on the recording's first pose before following it: the arms sag under their weight and the soft
 #: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
 SETTLE_S = 6.0
+TRUNK_BLOCK_FRAMES = 64   #: frames whose trunk poses are interpolated at once
 VOLUME_BLOCK_FRAMES = 256  #: frames per block of the volume check after the run (bounds its temporaries)
 
 
@@ -404,13 +405,21 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
             all_faces, face_start, volumes0, SOFT_KAPPA, all_normals, scratch, free, mass, SOFT_DRAG_RATE * mass,
             TIMESTEP)
 
-    def trunk_between(k: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """The trunk's poses at the ``count`` steps from frame k toward k + 1, as set_trunk sets them
-        one at a time (the same arithmetic, for all the steps at once)."""
-        nxt = min(k + 1, len(times) - 1)
-        fractions = (np.arange(count) / count)[:, None, None]
-        poses = (1 - fractions) * positions[k][None] + fractions * positions[nxt][None]
-        return poses, nlerp(quaternions[k], quaternions[nxt], fractions)
+    def trunk_between(k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The trunk's poses at the steps from frame k toward k + 1, for frame k and the frames after
+        it that take as many steps (up to TRUNK_BLOCK_FRAMES): (frames, steps, bodies, 3 and 4).
+
+        set_trunk's arithmetic, elementwise, for all those steps at once: numpy's per-call cost, paid
+        once a block instead of once a frame, was a tenth of the stage."""
+        count = frame_steps[k]
+        last = k + 1
+        while last < min(k + TRUNK_BLOCK_FRAMES, len(frame_steps)) and frame_steps[last] == count:
+            last += 1
+        ks = np.arange(k, last)
+        nxt = np.minimum(ks + 1, len(times) - 1)
+        fractions = (np.arange(count) / count)[None, :, None, None]
+        poses = (1 - fractions) * positions[ks][:, None] + fractions * positions[nxt][:, None]
+        return poses, nlerp(quaternions[ks][:, None], quaternions[nxt][:, None], fractions)
 
     def step() -> None:
         mujoco.mj_step1(mj, d)
@@ -426,6 +435,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         from tqdm import tqdm
         frames = tqdm(frames, unit="frame", desc="secondary layer", leave=False, mininterval=0.5,
                       disable=None)  # None: only on a terminal, so logs and errors stay clean
+    block_start, block_poses, block_turns = 0, (), ()   # the current block of trunk_between
     for k in frames:
         if not (np.isfinite(node_pos).all() and np.isfinite(d.qpos).all()):
             raise SimulationDiverged(float(times[k]), "the secondary layer", "non-finite positions")
@@ -435,7 +445,9 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         arm_pos[k] = d.xpos[arm_ids]
         arm_quat[k] = d.xquat[arm_ids]
         if k < len(frame_steps):
-            poses, turns = trunk_between(k, frame_steps[k])
+            if not block_start <= k < block_start + len(block_poses):
+                block_start, (block_poses, block_turns) = k, trunk_between(k)
+            poses, turns = block_poses[k - block_start], block_turns[k - block_start]
             for s in range(frame_steps[k]):
                 mocap_pos[mocap_rows] = poses[s]
                 mocap_quat[mocap_rows] = turns[s]

@@ -1,0 +1,43 @@
+"""The secondary layer's batched bookkeeping gives the bits of doing it frame by frame: the trunk's
+poses interpolated a block of frames at a time (also where frames take different step counts), and
+the volume check a block of frames at a time."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import sim.secondary as secondary
+from pipeline.config import load_style
+from sim.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def uneven_recording(model):
+    """3 s of casual breath at 60 fps with some frames dropped: frames 4, 9-10 and 100 take 24 or 36
+    steps to the next, the rest 12, so blocks of equal step counts start and end mid-block."""
+    rec = simulate(model, load_style("casual"), seconds=3.0, fps=60.0, warmup_s=0.5)
+    keep = np.ones(rec.frame_count, dtype=bool)
+    keep[[5, 10, 11, 101]] = False
+    frames = rec.frame_count
+    per_frame = {f.name: getattr(rec, f.name)[keep] for f in dataclasses.fields(rec)
+                 if isinstance(getattr(rec, f.name), np.ndarray) and getattr(rec, f.name).shape[:1] == (frames,)}
+    return dataclasses.replace(rec, **per_frame)
+
+
+def test_blocks_of_frames_give_the_bits_of_frame_by_frame(model, uneven_recording, monkeypatch):
+    steps = np.round(np.diff(uneven_recording.time) / model.timestep).astype(int)
+    assert set(steps.tolist()) == {12, 24, 36}
+    batched = secondary.simulate_secondary(model, uneven_recording)
+    monkeypatch.setattr(secondary, "TRUNK_BLOCK_FRAMES", 1)
+    monkeypatch.setattr(secondary, "VOLUME_BLOCK_FRAMES", 1)
+    single = secondary.simulate_secondary(model, uneven_recording)
+    for name in batched.meshes:
+        assert batched.meshes[name][0].tobytes() == single.meshes[name][0].tobytes(), name
+    assert batched.arm_positions.tobytes() == single.arm_positions.tobytes()
+    assert batched.arm_quaternions.tobytes() == single.arm_quaternions.tobytes()
+    assert batched.volume_error_max == single.volume_error_max
+    assert 0.0 < max(batched.volume_error_max.values()) < 0.01   # the soft bodies kept their volume
+    moved = batched.meshes["pectoral_l"][0]
+    assert np.ptp(moved[:, :, 1], axis=0).max() > 1e-4   # and rode the breath (> 0.1 mm)
