@@ -21,6 +21,7 @@ import hashlib
 import importlib
 import importlib.util
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -269,13 +270,30 @@ def task(stage: str, folder: str | Path, config: RunConfig, inputs: Mapping[str,
 # Keys
 
 
+#: Digests this process has computed, by the file's (device, inode, size, mtime, ctime): a stage's
+#: outputs are hashed when the manifest records them and again as the next stages' inputs. Any write
+#: to a file, and any replacement of it, changes its ctime or inode, which no one can set back (a
+#: same-size rewrite in place within one tick of the file system's clock would not; tidal never
+#: rewrites in place, it publishes new files by rename).
+_DIGESTS: dict[tuple[int, ...], str] = {}
+_DIGESTS_KEPT = 4096   #: entries before the oldest are dropped (a library worker runs many tasks)
+
+
 def file_digest(path: str | Path) -> str:
-    """SHA-256 of a file's bytes (hex)."""
-    digest = hashlib.sha256()
+    """SHA-256 of a file's bytes (hex); a file unchanged since this process hashed it is not read."""
     with open(path, "rb") as fh:
+        st = os.fstat(fh.fileno())
+        key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        known = _DIGESTS.get(key)
+        if known is not None:
+            return known
+        digest = hashlib.sha256()
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             digest.update(chunk)
-    return digest.hexdigest()
+    if len(_DIGESTS) >= _DIGESTS_KEPT:
+        del _DIGESTS[next(iter(_DIGESTS))]
+    _DIGESTS[key] = digest.hexdigest()
+    return _DIGESTS[key]
 
 
 @functools.lru_cache(maxsize=None)

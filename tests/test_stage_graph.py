@@ -115,3 +115,30 @@ def test_two_plans_in_two_threads_log_into_their_own_run_log(tmp_path):
         log = (folder / "run.log").read_text()
         assert f"{name}: " in log and "tidal volume" in log and f"wrote {folder.as_posix()}/" in log
         assert f"{other}: " not in log and str(tmp_path / other) not in log
+
+
+def test_a_digest_is_remembered_only_while_its_file_is_unchanged(tmp_path, monkeypatch):
+    """file_digest hashes a file once per process while its inode, size, mtime and ctime stay; an
+    in-place edit (even one that keeps the size and sets the mtime back) or a replacement is hashed
+    anew."""
+    import hashlib
+
+    import pipeline.stages as stages
+
+    path = tmp_path / "out.bin"
+    path.write_bytes(b"a" * 4096)
+    first = stages.file_digest(path)
+    assert first == hashlib.sha256(b"a" * 4096).hexdigest()
+    hashed = []
+    real_sha256 = hashlib.sha256
+    monkeypatch.setattr(hashlib, "sha256", lambda *a: hashed.append(1) or real_sha256(*a))
+    assert stages.file_digest(path) == first and not hashed   # remembered, not read again
+    stat = path.stat()
+    time.sleep(0.05)   # past a tick of the file system's clock
+    path.write_bytes(b"b" * 4096)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))   # the same size and mtime: ctime moved
+    assert stages.file_digest(path) == real_sha256(b"b" * 4096).hexdigest() and len(hashed) == 1
+    replacement = tmp_path / "new.bin"
+    replacement.write_bytes(b"c" * 4096)
+    os.replace(replacement, path)
+    assert stages.file_digest(path) == real_sha256(b"c" * 4096).hexdigest() and len(hashed) == 2
