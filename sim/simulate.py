@@ -40,6 +40,7 @@ STRAIN_CHECK_PERIOD_S = 0.25  #: s between full strain checks (non-finite values
 #: reaches them: rows for every step of the run (t, a and r: 72 B a step, 32 MB for 600 s) held next to
 #: the frames would make a run's memory grow 7 % faster than the recording it writes.
 SIGNAL_BLOCK_S = 1.0
+RIB_BLOCK_FRAMES = 256   #: frames whose rib angles are computed at once (from their joints' quaternions)
 
 
 def _keep_mujoco_warning(message: str) -> None:
@@ -203,8 +204,8 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def record_frame(frame, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos, anchor_body, anchor_local,
-                 node_pos, node_vel, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
+def record_frame(frame, rib_row, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos, anchor_body,
+                 anchor_local, node_pos, node_vel, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
                  chan_a, chan_r, thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation,
                  contraction):
     """A recorded frame's measurements, between its ``mj_step1`` and its forces, in one compiled call.
@@ -218,6 +219,9 @@ def record_frame(frame, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos,
     Parameters
     ----------
     frame : int
+    rib_row : int
+        The row of ``rib_quats`` to write (a block of frames' quaternions, turned into angles a block
+        at a time).
     xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel
         As for :func:`sim.muscles.anchor_kinematics`; every anchor is moved.
     xquat : (B, 4) float64
@@ -234,12 +238,12 @@ def record_frame(frame, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos,
     thorax : (F, T, 3) float32
     gut : (F, G, 3) float32
     lung : (F,) float64 [m^3]
-    rib_quats : (F, 20, 4) float64
+    rib_quats : (R, 20, 4) float64
     body_pos : (F, B - 1, 3) float64
     body_quat : (F, B - 1, 4) float64
     marks : (F, L, 3) float64
     activation, contraction : (F, 4) float64
-        Row ``frame`` of each is written.
+        Row ``frame`` of each is written (row ``rib_row`` of ``rib_quats``).
 
     Returns
     -------
@@ -261,7 +265,7 @@ def record_frame(frame, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos,
     lung[frame] = mesh_volume_indexed(node_pos, thorax_nodes, thorax_faces)
     for r in range(rib_quat_index.shape[0]):
         for c in range(4):
-            rib_quats[frame, r, c] = qpos[rib_quat_index[r, c]]
+            rib_quats[rib_row, r, c] = qpos[rib_quat_index[r, c]]
     for b in range(body_pos.shape[1]):
         for c in range(3):
             body_pos[frame, b, c] = xpos[b + 1, c]
@@ -640,7 +644,9 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     gut = np.empty((n_frames, model.gut_vertex_count, 3), dtype=np.float32)
     lung = np.empty(n_frames)
     gut_vol = np.empty(n_frames)
-    rib_quats = np.empty((n_frames, 20, 4))
+    ribs = np.empty((n_frames, 20))
+    rib_quats = np.empty((min(n_frames, RIB_BLOCK_FRAMES), 20, 4))   # the current block's
+    rib_axes = np.tile(model.rib_lift_axes, (len(rib_quats), 1))
     body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
     body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
     marks = np.empty((n_frames, len(model.landmark_nodes), 3))
@@ -668,7 +674,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
 
     frame_tail = (thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction)
     if n_frames:   # compiled (or loaded) here too; row 0 is written again at the first frame
-        record_frame(0, *frame_head(warm), chan_a[0], chan_r[0], *frame_tail)
+        record_frame(0, 0, *frame_head(warm), chan_a[0], chan_r[0], *frame_tail)
     head = frame_head(state)
 
     bar = None
@@ -704,7 +710,12 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         mujoco.mj_step1(m, d)
         state.time = n * dt
         chan_a, chan_r, start = signals.rows(n)
-        finite = record_frame(frame, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
+        rib_row = frame % len(rib_quats)
+        finite = record_frame(frame, rib_row, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
+        if rib_row == len(rib_quats) - 1 or frame == n_frames - 1:   # a block's rib angles at once:
+            first = frame - rib_row                                     # rib_angles_deg's arithmetic
+            ribs[first:frame + 1] = np.degrees(rotation_angle_about(
+                rib_quats[:rib_row + 1].reshape(-1, 4), rib_axes[:20 * (rib_row + 1)])).reshape(-1, 20)
         strains = frame % strain_every == 0
         if strains or not finite or bad_qacc.number:   # the full check names what blew up
             sim.check_finite(state, strains=strains)
@@ -722,9 +733,6 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     sim.check_finite(state)
 
     frame_t = frame_steps * dt
-    # the rib angles of every frame at once: rib_angles_deg's arithmetic, elementwise per quaternion
-    ribs = np.degrees(rotation_angle_about(rib_quats.reshape(-1, 4), np.tile(model.rib_lift_axes, (n_frames, 1))))
-    ribs = ribs.reshape(n_frames, 20)
     return Recording(
         fps=float(fps), time=frame_t - warmup, lung_volume_l=lung * 1e3, gut_volume_l=gut_vol * 1e3,
         thorax_vertices=thorax, thorax_faces=model.thorax_faces.astype(np.int32), gut_vertices=gut,

@@ -55,7 +55,7 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
         sim.anchor_positions(state)
         moved, moved_vel = state.node_pos.copy(), state.node_vel.copy()
         state.node_pos[:] = reference   # record_frame moves the anchors itself
-        finite = record_frame(frame, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
+        finite = record_frame(frame, frame, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
                               model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
                               sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
                               chan_a[n], chan_r[n], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
@@ -76,8 +76,19 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
     assert ribs.reshape(frames, 20).tobytes() == np.array(expected_ribs).tobytes()
     assert np.ptp(np.array(expected_ribs)) > 0.0   # the ribs moved between the frames
     state.node_pos[model.anchor_count, 0] = np.nan   # a gut point (anchors are recomputed from MuJoCo)
-    assert not record_frame(0, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
+    assert not record_frame(0, 0, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
                             model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
                             sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
                             chan_a[0], chan_r[0], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
                             activation, contraction)
+
+
+def test_rib_angles_in_blocks_of_frames_are_the_angles_of_one_frame_at_a_time(model, monkeypatch):
+    breath = load_style("casual")
+    blocked = simulate(model, breath, seconds=1.0, fps=60.0, warmup_s=0.5)   # 60 frames: one block
+    monkeypatch.setattr(simulate_module, "RIB_BLOCK_FRAMES", 7)              # 8 blocks and a part
+    small = simulate(model, breath, seconds=1.0, fps=60.0, warmup_s=0.5)
+    monkeypatch.setattr(simulate_module, "RIB_BLOCK_FRAMES", 1)
+    single = simulate(model, breath, seconds=1.0, fps=60.0, warmup_s=0.5)
+    assert blocked.rib_angles_deg.tobytes() == small.rib_angles_deg.tobytes() == single.rib_angles_deg.tobytes()
+    assert np.ptp(blocked.rib_angles_deg) > 0.0
