@@ -5,8 +5,8 @@ anchor points and velocities, computes every element force and the gut pressure,
 anchors into force + torque about each body's centre of mass (``xfrc_applied``) and advances the
 soft vertices; MuJoCo then integrates the skeleton with the same dt (``mj_step2``). The steps
 between recorded frames run in one compiled loop (:func:`run_steps`) that calls MuJoCo's C
-functions itself, so Python runs once a frame, not once a step; everything per element or per
-vertex is in the kernels.
+functions itself, so Python runs once a frame, not once a step; a frame's measurements are one
+compiled call too (:func:`record_frame`); everything per element or per vertex is in the kernels.
 """
 from __future__ import annotations
 
