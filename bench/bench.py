@@ -12,7 +12,9 @@ real_time_factor, simulate_stage_s
     (``Recording.timing["loop_wall_seconds"]``) for ``simulate(model, casual, seconds=30, fps=60)``.
     This is the speed a user sees, frame recording and divergence checks included. A short run first
     loads (or compiles) numba's kernels so compilation is not timed. ``real_time_factor_target`` is
-    the project's goal (the speed target in ``sim.measure``); higher is faster.
+    the design's floor (the speed target in ``sim.measure``, which the run report shows);
+    ``real_time_factor_goal`` the speed the project aims at (a 28 us step at the 1/720 s step);
+    higher is faster.
 step_us_total
     Wall time of one full coupled step (``mj_step1`` + ``Simulator.forces_and_soft_step`` +
     ``mj_step2``), averaged over 5000 steps that start from the state reached after 1000 steps of
@@ -310,6 +312,7 @@ def main() -> None:
         ("real_time_factor", fmt(rtf)),
         ("simulate_stage_s", fmt(simulate_stage_s)),
         ("real_time_factor_target", fmt(SPEED_TARGET)),
+        ("real_time_factor_goal", fmt(REAL_TIME_FACTOR_GOAL)),
         ("step_us_total", fmt(us["total"])),
         *((f"step_us_{p}", fmt(us[p])) for p in parts),
         ("step_us_python_overhead", fmt(overhead)),
@@ -337,6 +340,7 @@ PROCESS_SECONDS = (10.0, 60.0)      #: recorded seconds of the two tidal simulat
 SIMULATE_WALL_RTF_TARGET = 35
 RUN_WALL_TARGET_S = 8
 STARTUP_TARGET_S = 1
+REAL_TIME_FACTOR_GOAL = 50         #: of the stepping loop, one core
 
 
 def _timed_process(args: list[str], folder: Path) -> float:
