@@ -38,7 +38,7 @@ from .trace import TraceBinding, TraceGrid, bind_trace_grid, trace_positions
 if TYPE_CHECKING:   # a type only: the skin never runs the secondary layer's simulation
     from sim.secondary import SecondaryRecording
 
-SURFACE_CHUNK_FRAMES = 150   #: output frames traced, fitted and offset at once (5 s at 30 fps)
+SURFACE_CHUNK_FRAMES = 50   #: output frames traced, fitted and offset at once (1.7 s at 30 fps)
 
 #: Skin landmarks: name → (u, rest height y [m]); u = 0 front midline, 0.25 left side, 0.5 back.
 LANDMARKS = {

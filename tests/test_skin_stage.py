@@ -152,3 +152,19 @@ def test_blend_shape_weights_run_from_zero_to_one(skins):
     clip = skins["casual"][1].clip
     assert clip.weights.min() >= 0.0 and np.all(clip.weights.max(axis=0) == 1.0)
     assert np.all(clip.weights[0] == 0.0)
+
+
+def test_the_surface_is_the_same_bits_in_any_chunk_of_frames(skins, monkeypatch):
+    """The skin stage traces, fits and offsets its frames a chunk at a time (each frame's fit is
+    its own matrix product), so the chunk size, a last chunk shorter than the rest included, only
+    changes the memory it uses."""
+    import skinning.stage as stage
+
+    rec = skins["casual"][0]
+    secondary = secondary_for_recording(rec)
+    cfg = load_skin_config()
+    monkeypatch.setattr(stage, "SURFACE_CHUNK_FRAMES", 7)   # 900 frames: 128 chunks and one of 4
+    chunked = stage.make_surface(rec, secondary, cfg).skin
+    reference = skins["casual"][1].skin
+    for name in ("frames", "normals", "tangents"):
+        assert getattr(chunked, name).tobytes() == getattr(reference, name).tobytes(), name

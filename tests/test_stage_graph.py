@@ -66,7 +66,7 @@ def _run_from_copy(tmp_path: Path, out: Path, module_file: str, old: str, new: s
 @pytest.mark.parametrize("module_file, old, new, module", [
     ("sim/recording.py", 'RECORDING_FORMAT = "tidal.recording/2"', 'RECORDING_FORMAT = "tidal.recording/2b"',
      "sim.recording"),
-    ("skinning/stage.py", "SURFACE_CHUNK_FRAMES = 150", "SURFACE_CHUNK_FRAMES = 149", "skinning.stage"),
+    ("skinning/stage.py", "SURFACE_CHUNK_FRAMES = 50", "SURFACE_CHUNK_FRAMES = 49", "skinning.stage"),
 ])
 def test_changing_a_module_reruns_exactly_the_stages_that_import_it(tmp_path, module_file, old, new, module):
     out = tmp_path / "casual"
