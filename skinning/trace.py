@@ -28,7 +28,7 @@ from core.errors import InputError
 #: Surfaces a trace vertex can ride on, by index in TraceBinding.mesh
 MESH_NAMES = ("gut", "thorax", "pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 RAY_EPS = 1e-12
-RAY_CHUNK = 256  #: rays tested against all triangles at once (memory: chunk x triangles x 3 floats)
+RAY_CHUNK = 32  #: rays tested against all triangles at once (memory: chunk x triangles x 3 floats)
 NECK_HALF_WIDTH = 0.055  #: m, half width of the neck's base above the ribcage
 NECK_HALF_DEPTH = 0.05   #: m
 ENVELOPE_PASSES = 12      #: smoothing passes of the skin's bridging envelope (each a 1-2-1 filter)
