@@ -277,6 +277,28 @@ def record_frame(frame, rib_row, xpos, xmat, cvel, subtree_com, body_rootid, xqu
     return bool(np.all(np.isfinite(node_pos)) and np.all(np.isfinite(qpos)))
 
 
+def rib_angles_from_quaternions(quaternions: np.ndarray, lift_axes: np.ndarray) -> np.ndarray:
+    """Signed rotation of each rib about its lift axis, from its ball joint's quaternion.
+
+    Elementwise per quaternion, so any number of frames at once gives the bits of one at a time.
+
+    Parameters
+    ----------
+    quaternions : (F, 20, 4) float64
+        The rib joints' (w, x, y, z), in the spine frame.
+    lift_axes : (20, 3) float64
+        ``TorsoModel.rib_lift_axes``.
+
+    Returns
+    -------
+    (F, 20) float64 [deg]
+        Left ribs 1..10, then right ribs 1..10.
+    """
+    frames = len(quaternions)
+    angles = rotation_angle_about(quaternions.reshape(-1, 4), np.tile(lift_axes, (frames, 1)))
+    return np.degrees(angles).reshape(frames, -1)
+
+
 class StepSignals:
     """The control signals of a run's steps, made one block of steps at a time as the run reaches them.
 
@@ -500,10 +522,9 @@ class Simulator:
         (20,) float64 [deg]
             Left ribs 1..10, then right ribs 1..10.
         """
-        q = state.data.qpos[self._rib_quat_index]            # (20, 4)
-        return np.degrees(rotation_angle_about(q, self.model.rib_lift_axes))
+        return rib_angles_from_quaternions(state.data.qpos[self._rib_quat_index][None], self.model.rib_lift_axes)[0]
 
-    def check_finite(self, state: TorsoState, strains: bool = True) -> None:
+    def check_finite(self, state: TorsoState, strains: bool = True, finite: bool | None = None) -> None:
         """Check the state for a blow-up.
 
         Non-finite values and MuJoCo's own instability warning are always checked; element strains
@@ -514,6 +535,9 @@ class Simulator:
         state : TorsoState
         strains : bool
             Also check every element's strain.
+        finite : bool, optional
+            Whether the nodes and ``qpos`` are known to be finite (``record_frame`` says so), so
+            they are not scanned again; None scans them.
 
         Raises
         ------
@@ -528,8 +552,9 @@ class Simulator:
             body = int(self.mj.dof_bodyid[dof]) if 0 <= dof < self.mj.nv else 0
             raise SimulationDiverged(t, f"rigid body {self.mj.body(body).name}",
                                      "MuJoCo reported an unstable acceleration")
-        finite_soft = bool(np.isfinite(state.node_pos).all())
-        if finite_soft and not strains and np.isfinite(d.qpos).all():
+        if finite is None:
+            finite = bool(np.isfinite(state.node_pos).all()) and bool(np.isfinite(d.qpos).all())
+        if finite and not strains:
             self._check_gut(t)
             return
         if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
@@ -646,7 +671,6 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     gut_vol = np.empty(n_frames)
     ribs = np.empty((n_frames, 20))
     rib_quats = np.empty((min(n_frames, RIB_BLOCK_FRAMES), 20, 4))   # the current block's
-    rib_axes = np.tile(model.rib_lift_axes, (len(rib_quats), 1))
     body_pos = np.empty((n_frames, sim.mj.nbody - 1, 3))
     body_quat = np.empty((n_frames, sim.mj.nbody - 1, 4))
     marks = np.empty((n_frames, len(model.landmark_nodes), 3))
@@ -712,15 +736,10 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         chan_a, chan_r, start = signals.rows(n)
         rib_row = frame % len(rib_quats)
         finite = record_frame(frame, rib_row, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
-        if rib_row == len(rib_quats) - 1 or frame == n_frames - 1:   # a block's rib angles at once:
-            first = frame - rib_row                                     # rib_angles_deg's arithmetic
-            ribs[first:frame + 1] = np.degrees(rotation_angle_about(
-                rib_quats[:rib_row + 1].reshape(-1, 4), rib_axes[:20 * (rib_row + 1)])).reshape(-1, 20)
-        strains = frame % strain_every == 0
-        if strains or not finite or bad_qacc.number:   # the full check names what blew up
-            sim.check_finite(state, strains=strains)
-        else:
-            sim._check_gut(state.time)
+        if rib_row == len(rib_quats) - 1 or frame == n_frames - 1:   # a block's rib angles at once
+            ribs[frame - rib_row:frame + 1] = rib_angles_from_quaternions(rib_quats[:rib_row + 1],
+                                                                         model.rib_lift_axes)
+        sim.check_finite(state, strains=frame % strain_every == 0, finite=finite)
         sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
         gut_vol[frame] = sim._out[0]
         mujoco.mj_step2(m, d)

@@ -47,6 +47,13 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
     marks = np.empty((frames, len(model.landmark_nodes), 3))
     activation, contraction = np.empty((frames, 4)), np.empty((frames, 4))
     expected_ribs = []
+
+    def record(frame, a, r):   # row ``frame`` of every array (the rib quaternions too)
+        return record_frame(frame, frame, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
+                            model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
+                            sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index, a, r,
+                            thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction)
+
     for frame in range(frames):
         sim.run_steps(state, chan_a, chan_r, 150 * frame, 150 * frame + 149)
         n = 150 * frame + 149
@@ -55,12 +62,7 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
         sim.anchor_positions(state)
         moved, moved_vel = state.node_pos.copy(), state.node_vel.copy()
         state.node_pos[:] = reference   # record_frame moves the anchors itself
-        finite = record_frame(frame, frame, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
-                              model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
-                              sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
-                              chan_a[n], chan_r[n], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
-                              activation, contraction)
-        assert finite
+        assert record(frame, chan_a[n], chan_r[n])
         assert state.node_pos.tobytes() == moved.tobytes() and state.node_vel.tobytes() == moved_vel.tobytes()
         assert thorax[frame].tobytes() == moved[model.thorax_nodes].astype(np.float32).tobytes()
         assert gut[frame].tobytes() == moved[model.anchor_count:].astype(np.float32).tobytes()
@@ -76,11 +78,7 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
     assert ribs.reshape(frames, 20).tobytes() == np.array(expected_ribs).tobytes()
     assert np.ptp(np.array(expected_ribs)) > 0.0   # the ribs moved between the frames
     state.node_pos[model.anchor_count, 0] = np.nan   # a gut point (anchors are recomputed from MuJoCo)
-    assert not record_frame(0, 0, d.xpos, d.xmat, d.cvel, d.subtree_com, sim._rootid, d.xquat, d.qpos,
-                            model.anchor_body, model.anchor_local, state.node_pos, state.node_vel,
-                            sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
-                            chan_a[0], chan_r[0], thorax, gut, lung, rib_quats, body_pos, body_quat, marks,
-                            activation, contraction)
+    assert not record(0, chan_a[0], chan_r[0])
 
 
 def test_rib_angles_in_blocks_of_frames_are_the_angles_of_one_frame_at_a_time(model, monkeypatch):
