@@ -25,7 +25,7 @@ from .control import CHANNEL_DIAPHRAGM, CHANNEL_INNER_INTERCOSTAL, CHANNEL_OUTER
 from .model import TorsoModel
 from .rigid import RigidBodySpec, build_mjcf
 
-INTEGRATORS = ("semi_implicit_euler", "explicit_euler")  #: soft-body integrators; the first is the default
+INTEGRATORS = ("implicit_euler", "semi_implicit_euler", "explicit_euler")  #: the first is the default
 MUSCLE_GROUPS = ("intercostals", "diaphragm", "rectus", "transversus_obliques", "scalenes")
 SPRING_GROUPS = ("sternum_cartilage", "gut_ribs")
 GROUP_NAMES = ("outer_intercostals", "inner_intercostals", "diaphragm", "rectus",
@@ -588,6 +588,7 @@ class _TorsoLayout:
             mjcf=build_mjcf(self.bodies, d, timestep=d["timestep"], gravity=d["gravity"]),
             timestep=float(d["timestep"]), gravity=float(d["gravity"]),
             explicit_euler=d.get("integrator", INTEGRATORS[0]) == "explicit_euler",
+            implicit_stiffness=d.get("integrator", INTEGRATORS[0]) == "implicit_euler",
             gut_gravity=float(d["gravity"]) if g.get("gravity", False) else 0.0,
             body_names=("world",) + tuple(b.name for b in self.bodies),
             rib_body_ids=np.array(rib_ids, dtype=np.int32), rib_lift_axes=lift_axes,

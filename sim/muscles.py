@@ -62,7 +62,7 @@ def anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, a
 
 @njit(cache=True, fastmath=False, error_model="numpy")
 def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
-                   chan_a, chan_r, node_force, gut_offset, damp_jac):
+                   chan_a, chan_r, node_force, gut_offset, damp_jac, stiff_dt):
     """Accumulate element forces on nodes.
 
     Parameters
@@ -103,11 +103,20 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
                 + uz * (node_vel[j, 2] - node_vel[i, 2]))
         l0 = rest_length[e]
         c = channel[e]
-        f = -kpe[e] * (length - l0) - damping[e] * ldot
+        stiffness = kpe[e]
+        f = -stiffness * (length - l0) - damping[e] * ldot
         if c >= 0:
-            f -= chan_a[c] * kac[e] * (length - chan_r[c] * l0)
+            active = chan_a[c] * kac[e]
+            f -= active * (length - chan_r[c] * l0)
+            stiffness += active
         if tension_only[e] and f > 0.0:
             continue
+        # Every element's stiffness is taken implicitly (linearised backward Euler): along the element
+        # it acts as a damping of stiff_dt times the stiffness, in the force on both ends here and in
+        # the Jacobian of its soft ends below (the rigid ends' is the rigid step's, sim.rigid_step).
+        extra = stiff_dt * stiffness
+        tension = -f
+        f -= extra * ldot
         fx, fy, fz = f * ux, f * uy, f * uz
         node_force[j, 0] += fx
         node_force[j, 1] += fy
@@ -115,14 +124,23 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
         node_force[i, 0] -= fx
         node_force[i, 1] -= fy
         node_force[i, 2] -= fz
-        b = damping[e]
-        if b > 0.0 and (i >= gut_offset or j >= gut_offset):
-            bxx, bxy, bxz = b * ux * ux, b * ux * uy, b * ux * uz
-            byy, byz, bzz = b * uy * uy, b * uy * uz, b * uz * uz
-            if i >= gut_offset:
-                _add_jac(damp_jac, i - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
-            if j >= gut_offset:
-                _add_jac(damp_jac, j - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
+        soft_i, soft_j = i >= gut_offset, j >= gut_offset
+        if not (soft_i or soft_j):
+            continue
+        # The Jacobian is per vertex (Jacobi), so an element between two soft points counts twice in
+        # it: with its stiffness once, the points' opposite motion (stiffness 2k against one k in the
+        # Jacobian) outruns the step and grows once 2 dt^2 k exceeds about 4/3 of the vertex's mass.
+        # A stretched element also resists sideways motion, by tension / length (all of a zero-length
+        # attachment's stiffness is this); that part enters the Jacobian only.
+        twice = 2.0 if soft_i and soft_j else 1.0
+        side = twice * stiff_dt * tension / length if tension > 0.0 else 0.0
+        b = damping[e] + twice * extra - side
+        bxx, bxy, bxz = b * ux * ux + side, b * ux * uy, b * ux * uz
+        byy, byz, bzz = b * uy * uy + side, b * uy * uz, b * uz * uz + side
+        if soft_i:
+            _add_jac(damp_jac, i - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
+        if soft_j:
+            _add_jac(damp_jac, j - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

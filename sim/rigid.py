@@ -67,7 +67,7 @@ class RigidBodySpec:
         mid = 0.5 * (pts[1:] + pts[:-1])
         seg = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
         w = self.mass * seg / seg.sum()
-        com = (w[:, None] * mid).sum(axis=0)
+        com = (w[:, None] * mid).sum(axis=0) / self.mass
         r = mid - com
         inertia = np.zeros((3, 3))
         for wi, ri in zip(w, r):

@@ -148,7 +148,7 @@ def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, tr
     force[:, :] = 0.0
     damp_jac[:, :, :] = 0.0
     element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a,
-                   chan_r, force, count, damp_jac)
+                   chan_r, force, count, damp_jac, 0.0)
     soft_pos, soft_vel, soft_force = node_pos[count:], node_vel[count:], force[count:]
     for b in range(rest_volumes.shape[0]):
         lo, hi = face_start[b], face_start[b + 1]

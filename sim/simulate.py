@@ -26,7 +26,8 @@ from .control import CHANNEL_COUNT, BreathStyle, first_order_activation
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
-from .soft import integrate_vertices, mesh_volume_indexed, pressure_forces
+from .skeleton import SkeletonStep, mujoco_functions, skeleton_step
+from .soft import gut_pressure, integrate_gut, integrate_vertices, mesh_volume_indexed
 
 #: An element stretched beyond this fraction of its rest length (or an attachment spring longer
 #: than ATTACHMENT_LIMIT) means the simulation has blown up; no breathing motion comes near it.
@@ -54,28 +55,37 @@ LAST_MUJOCO_WARNING: list[str] = []
 mujoco.set_mju_user_warning(_keep_mujoco_warning)
 
 
-def _mujoco_step_functions():
-    """``mj_step1`` and ``mj_step2`` of the MuJoCo library the Python bindings load, as ctypes
-    functions a numba kernel can call (model and data passed as their addresses), or None when the
-    library file is not where the bindings keep it.
-
-    Loading the same file again returns the library already loaded (one copy, one set of MuJoCo's
-    global callbacks). ``size_t`` stands for the two pointers: the same width and calling convention.
-    """
+def _mujoco_library() -> ctypes.CDLL | None:
+    """The MuJoCo library the Python bindings load, or None when its file is not where the bindings
+    keep it. Loading the same file again returns the library already loaded (one copy, one set of
+    MuJoCo's global callbacks)."""
     folder = Path(mujoco.__file__).parent
     found = sorted(folder.glob("libmujoco.so*")) + sorted(folder.glob("libmujoco*.dylib")) + \
         sorted(folder.glob("mujoco.dll"))
     if not found:
         return None
     try:
-        library = ctypes.CDLL(str(found[0]))
-        prototype = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t)
-        return prototype(("mj_step1", library)), prototype(("mj_step2", library))
-    except (OSError, AttributeError):
+        return ctypes.CDLL(str(found[0]))
+    except OSError:
         return None
 
 
-MUJOCO_STEPS = _mujoco_step_functions()
+def _mujoco_step_functions(library: ctypes.CDLL | None):
+    """``mj_step1`` and ``mj_step2`` of ``library`` as ctypes functions a numba kernel can call
+    (model and data passed as their addresses), and the skeleton step's three
+    (:func:`sim.skeleton.mujoco_functions`); None without the library. ``size_t`` stands for the
+    pointers: the same width and calling convention."""
+    if library is None:
+        return None
+    try:
+        prototype = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t)
+        return (prototype(("mj_step1", library)), prototype(("mj_step2", library)),
+                *mujoco_functions(library))
+    except AttributeError:
+        return None
+
+
+MUJOCO_STEPS = _mujoco_step_functions(_mujoco_library())
 
 
 class SimulationDiverged(RuntimeError):
@@ -101,8 +111,8 @@ class SimulationDiverged(RuntimeError):
 def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                  anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                  ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, step,
-                 faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-                 external_force, out):
+                 faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+                 stiff_dt, external_force, out):
     """One coupled force evaluation and soft-body step (see module docstring).
 
     A anchors, G gut vertices, E elements, B bodies, K gut faces, S steps.
@@ -158,14 +168,18 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     node_force[:, :] = 0.0
     damp_jac[:, :, :] = 0.0
     element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
-                   chan_a[step], chan_r[step], node_force, n_anchor, damp_jac)
+                   chan_a[step], chan_r[step], node_force, n_anchor, damp_jac, stiff_dt)
     gut_pos = node_pos[n_anchor:]
     gut_vel = node_vel[n_anchor:]
     gut_force = node_force[n_anchor:]
     gut_force += external_force
-    volume, pressure = pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals)
+    volume, pressure, stiffness = gut_pressure(gut_pos, faces, rest_volume, kappa, gut_force, grad6)
     anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, active_anchors)
-    integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, explicit)
+    if explicit:
+        integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, True)
+    else:
+        integrate_gut(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, grad6,
+                      stiffness, stiff_dt, solved)
     out[0] = volume
     out[1] = pressure
 
@@ -175,14 +189,18 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
               xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
               anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
               ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-              faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-              external_force, out):
+              faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+              stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, mul_m, skeleton,
+              qfrc_applied, qfrc_smooth, qvel, factor, stiffness_dt, damping_dt, accel, product):
     """Steps ``first`` .. ``stop - 1``, each ``mj_step1``, :func:`coupled_step`, ``mj_step2``, in one
     compiled loop: no Python between them.
 
     ``step1`` and ``step2`` are MuJoCo's functions (``MUJOCO_STEPS``) called on the model and data
     at those addresses; the MuJoCo arrays (``xpos`` ...) are views of that data, so they hold what
-    ``mj_step1`` has just computed. The other arguments are :func:`coupled_step`'s.
+    ``mj_step1`` has just computed. The arguments from ``faces`` to ``out`` are :func:`coupled_step`'s;
+    with ``skeleton`` true, each step's :func:`sim.skeleton.skeleton_step` follows its forces (the
+    three functions are MuJoCo's, ``qfrc_applied``, ``qfrc_smooth`` and ``qvel`` views of the data, the
+    rest a :class:`sim.skeleton.SkeletonStep`'s).
 
     Returns
     -------
@@ -195,10 +213,13 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
         coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                      anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                      ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, n,
-                     faces, face_normals, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-                     external_force, out)
+                     faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+                     stiff_dt, external_force, out)
         if not np.isfinite(out[1]):
             return n
+        if skeleton:
+            skeleton_step(fwd_actuation, fwd_acceleration, mul_m, model_address, data_address, qfrc_applied,
+                          qfrc_smooth, qvel, factor, stiffness_dt, damping_dt, accel, product)
         step2(model_address, data_address)
     return stop
 
@@ -393,13 +414,18 @@ class Simulator:
         self.model = model
         self.mj = mujoco.MjModel.from_xml_string(mjcf or model.mjcf)
         self.explicit = model.explicit_euler if explicit_euler is None else explicit_euler
+        #: s; the step over which stiffness is taken implicitly (0: explicit, the semi-implicit and
+        #: explicit integrators)
+        self.implicit_dt = model.timestep if model.implicit_stiffness and not self.explicit else 0.0
+        self.skeleton = SkeletonStep(model, self.mj, self.implicit_dt) if self.implicit_dt > 0.0 else None
         n_nodes = model.anchor_count + model.gut_vertex_count
         self.external_force = np.zeros((model.gut_vertex_count, 3))
         self._force = np.zeros((n_nodes, 3))
         self._damp = np.zeros((model.gut_vertex_count, 3, 3))
         self._out = np.zeros(2)
         self._faces = np.ascontiguousarray(model.gut_faces, dtype=np.int64)
-        self._face_normals = np.zeros((len(self._faces), 3))
+        self._grad6 = np.zeros((model.gut_vertex_count, 3))
+        self._solved = np.zeros((model.gut_vertex_count, 6))
         self._thorax_faces = np.ascontiguousarray(model.thorax_faces, dtype=np.int64)
         self._thorax_nodes = np.ascontiguousarray(model.thorax_nodes, dtype=np.int64)
         self._landmark_nodes = np.ascontiguousarray(model.landmark_nodes, dtype=np.int64)
@@ -440,6 +466,12 @@ class Simulator:
         if self._args_state is not state:
             self._bind(state)
         coupled_step(*self._args_head, chan_a, chan_r, n, *self._args_tail)
+        if self.skeleton is None or not math.isfinite(self._out[1]):
+            return
+        if self._addresses is None:
+            self.skeleton.apply(self.mj, state.data)
+        else:
+            skeleton_step(*MUJOCO_STEPS[2:], *self._addresses, *self._args_skeleton[1:])
 
     def _bind(self, state: TorsoState) -> None:
         """Collect the kernel's array arguments for ``state`` once: MjData hands out a new view object
@@ -450,9 +482,15 @@ class Simulator:
                            state.node_vel, self._force, self._damp, tm.element_i, tm.element_j,
                            tm.element_rest_length, tm.element_kac, tm.element_kpe, tm.element_b,
                            tm.element_channel, tm.element_tension_only)
-        self._args_tail = (self._faces, self._face_normals, tm.gut_rest_volume, tm.kappa, self._free,
+        self._args_tail = (self._faces, self._grad6, self._solved, tm.gut_rest_volume, tm.kappa, self._free,
                            tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
-                           self.external_force, self._out)
+                           self.implicit_dt, self.external_force, self._out)
+        sk = self.skeleton
+        self._args_skeleton = ((True, d.qfrc_applied, d.qfrc_smooth, d.qvel, sk.factor, sk.stiffness_dt,
+                                sk.damping_dt, sk.accel, sk.product) if sk is not None else
+                               (False, *([np.zeros(0)] * 3), np.zeros((0, 0)), *([np.zeros(0)] * 4)))
+        addresses = getattr(self.mj, "_address", None), getattr(d, "_address", None)
+        self._addresses = None if MUJOCO_STEPS is None or None in addresses else addresses
         self._args_state = state
 
     def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
@@ -467,8 +505,9 @@ class Simulator:
         int
             ``stop``, or the first step whose gut pressure is not finite (before its ``mj_step2``).
         """
-        model_address, data_address = getattr(self.mj, "_address", None), getattr(state.data, "_address", None)
-        if MUJOCO_STEPS is None or model_address is None or data_address is None:
+        if self._args_state is not state:
+            self._bind(state)
+        if self._addresses is None:
             for n in range(first, stop):
                 mujoco.mj_step1(self.mj, state.data)
                 self.forces_and_soft_step(state, chan_a, chan_r, n)
@@ -476,10 +515,9 @@ class Simulator:
                     return n
                 mujoco.mj_step2(self.mj, state.data)
             return stop
-        if self._args_state is not state:
-            self._bind(state)
-        return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], model_address, data_address, first, stop,
-                         *self._args_head, chan_a, chan_r, *self._args_tail)
+        return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *self._addresses, first, stop,
+                         *self._args_head, chan_a, chan_r, *self._args_tail, *MUJOCO_STEPS[2:],
+                         *self._args_skeleton)
 
     def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
         """Advance the state by one timestep.
@@ -762,5 +800,6 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         meta={"style": style.to_mapping(), "anatomy": model.config, "warmup_s": warmup, "timestep": dt,
               "seconds": seconds,
               "steps": n_total, "gut_rest_volume_l": model.gut_rest_volume * 1e3,
-              "integrator": "explicit_euler" if explicit_euler else "semi_implicit_euler"},
+              "integrator": ("explicit_euler" if explicit_euler else
+                             "implicit_euler" if sim.implicit_dt > 0.0 else "semi_implicit_euler")},
         timing={"loop_wall_seconds": wall})

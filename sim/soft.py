@@ -142,24 +142,152 @@ def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity
             vel[g, 1] += fy / mass
             vel[g, 2] += fz / mass
             continue
-        md = mass + dt * c
-        a00 = md + dt * damp_jac[g, 0, 0]
-        a01 = dt * damp_jac[g, 0, 1]
-        a02 = dt * damp_jac[g, 0, 2]
-        a11 = md + dt * damp_jac[g, 1, 1]
-        a12 = dt * damp_jac[g, 1, 2]
-        a22 = md + dt * damp_jac[g, 2, 2]
-        # symmetric 3x3 solve by cofactors (A is SPD: m I plus a positive semi-definite term)
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
-        det = a00 * c00 + a01 * c01 + a02 * c02
+        c00, c01, c02, c11, c12, c22, det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
         vel[g, 0] += (c00 * fx + c01 * fy + c02 * fz) / det
         vel[g, 1] += (c01 * fx + c11 * fy + c12 * fz) / det
         vel[g, 2] += (c02 * fx + c12 * fy + c22 * fz) / det
+        pos[g, 0] += dt * vel[g, 0]
+        pos[g, 1] += dt * vel[g, 1]
+        pos[g, 2] += dt * vel[g, 2]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _vertex_cofactors(damp_jac, g, md, dt):
+    """Cofactors (upper triangle) and determinant of vertex g's A = md I + dt C (C: the upper triangle
+    of ``damp_jac[g]``). A is SPD: m I plus a positive semi-definite term, so A^-1 b = cof b / det."""
+    a00 = md + dt * damp_jac[g, 0, 0]
+    a01 = dt * damp_jac[g, 0, 1]
+    a02 = dt * damp_jac[g, 0, 2]
+    a11 = md + dt * damp_jac[g, 1, 1]
+    a12 = dt * damp_jac[g, 1, 2]
+    a22 = md + dt * damp_jac[g, 2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    return c00, c01, c02, c11, c12, c22, det
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def gut_pressure(gut_pos, faces, rest_volume, kappa, gut_force, grad6):
+    """The gut's pressure forces (as :func:`pressure_forces`), with the volume's gradient kept for the
+    implicit step (:func:`integrate_gut`).
+
+    The force on vertex i is P dV/dx_i, and dV/dx_i is a sixth of the sum of N = (b - a) x (c - a)
+    over the faces around i.
+
+    Parameters
+    ----------
+    gut_pos : (G, 3) float64 [m]
+    faces : (K, 3) int64
+        Outward winding.
+    rest_volume : float [m^3]
+    kappa : float [Pa]
+    gut_force : (G, 3) float64 [N]
+        Added to.
+    grad6 : (G, 3) float64 [m^2]
+        Overwritten with 6 dV/dx per vertex.
+
+    Returns
+    -------
+    volume : float [m^3]
+    pressure : float [Pa]
+        inf when the surface has turned inside out (no force is added then).
+    stiffness : float [Pa/m^3]
+        -dP/dV = kappa V0 / V^2 while the pressure pushes (P > 0), else 0: outward only, the pressure
+        then exerts nothing and has no stiffness.
+    """
+    grad6[:, :] = 0.0
+    volume6 = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = gut_pos[a, 0], gut_pos[a, 1], gut_pos[a, 2]
+        e1x, e1y, e1z = gut_pos[b, 0] - ax, gut_pos[b, 1] - ay, gut_pos[b, 2] - az
+        e2x, e2y, e2z = gut_pos[c, 0] - ax, gut_pos[c, 1] - ay, gut_pos[c, 2] - az
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        volume6 += ax * nx + ay * ny + az * nz
+        for k in range(3):
+            v = faces[f, k]
+            grad6[v, 0] += nx
+            grad6[v, 1] += ny
+            grad6[v, 2] += nz
+    volume = volume6 / 6.0
+    if volume <= 0.0:
+        return volume, np.inf, 0.0
+    pressure = kappa * (rest_volume / volume - 1.0)
+    if pressure <= 0.0:
+        return volume, pressure, 0.0
+    scale = pressure / 6.0
+    for g in range(gut_pos.shape[0]):
+        gut_force[g, 0] += scale * grad6[g, 0]
+        gut_force[g, 1] += scale * grad6[g, 1]
+        gut_force[g, 2] += scale * grad6[g, 2]
+    return volume, pressure, kappa * rest_volume / (volume * volume)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def integrate_gut(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt, grad6, stiffness,
+                  implicit_dt, solved):
+    """Advance the free gut vertices one step, as :func:`integrate_vertices` (semi-implicit), with the
+    pressure's stiffness taken implicitly as well.
+
+    The pressure couples every vertex through the volume: its stiffness is the rank-one
+    s g g^T (s = -dP/dV, g = dV/dx over all vertices), and its fastest mode, the whole wall moving
+    in and out together, is what limits an explicit step. The linearised backward Euler step
+    (A + dt h s g g^T) dv = dt F - dt h s g (g . v), with A the per-vertex matrices of
+    :func:`integrate_vertices` and h = ``implicit_dt``, is solved exactly by Sherman-Morrison:
+    dv = y - beta z with y = A^-1 dt F, z = A^-1 g and beta = dt h s (g . v + g . y) / (1 + dt h s g . z).
+    With ``implicit_dt`` 0 (or no pressure) this is :func:`integrate_vertices` to the bit.
+
+    Parameters
+    ----------
+    pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt
+        As for :func:`integrate_vertices`.
+    grad6 : (G, 3) float64 [m^2]
+        6 dV/dx per vertex (:func:`gut_pressure`).
+    stiffness : float [Pa/m^3]
+        s (:func:`gut_pressure`).
+    implicit_dt : float [s]
+        h; 0 takes the pressure explicitly.
+    solved : (G, 6) float64
+        Scratch: y and z per free vertex.
+    """
+    c = viscosity
+    gamma = dt * implicit_dt * stiffness / 36.0  # g = grad6 / 6
+    rate6 = 0.0  # 6 dV/dt of the free vertices now
+    grad_y = 0.0
+    grad_z = 0.0
+    for g in range(pos.shape[0]):
+        if not free[g]:
+            continue
+        fx = (force[g, 0] - c * vel[g, 0]) * dt
+        fy = (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt
+        fz = (force[g, 2] - c * vel[g, 2]) * dt
+        c00, c01, c02, c11, c12, c22, det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
+        yx = (c00 * fx + c01 * fy + c02 * fz) / det
+        yy = (c01 * fx + c11 * fy + c12 * fz) / det
+        yz = (c02 * fx + c12 * fy + c22 * fz) / det
+        gx, gy, gz = grad6[g, 0], grad6[g, 1], grad6[g, 2]
+        zx = (c00 * gx + c01 * gy + c02 * gz) / det
+        zy = (c01 * gx + c11 * gy + c12 * gz) / det
+        zz = (c02 * gx + c12 * gy + c22 * gz) / det
+        solved[g, 0], solved[g, 1], solved[g, 2] = yx, yy, yz
+        solved[g, 3], solved[g, 4], solved[g, 5] = zx, zy, zz
+        rate6 += gx * vel[g, 0] + gy * vel[g, 1] + gz * vel[g, 2]
+        grad_y += gx * yx + gy * yy + gz * yz
+        grad_z += gx * zx + gy * zy + gz * zz
+    beta = gamma * (rate6 + grad_y) / (1.0 + gamma * grad_z)
+    for g in range(pos.shape[0]):
+        if not free[g]:
+            continue
+        vel[g, 0] += solved[g, 0] - beta * solved[g, 3]
+        vel[g, 1] += solved[g, 1] - beta * solved[g, 4]
+        vel[g, 2] += solved[g, 2] - beta * solved[g, 5]
         pos[g, 0] += dt * vel[g, 0]
         pos[g, 1] += dt * vel[g, 1]
         pos[g, 2] += dt * vel[g, 2]

@@ -245,7 +245,7 @@ def test_bad_values_raise_input_error_naming_the_field(raw, path, value):
 
 
 def test_integrator_choice(raw, model):
-    assert raw.get("integrator", "semi_implicit_euler") == "semi_implicit_euler"
+    assert raw.get("integrator", "implicit_euler") == "implicit_euler"
     assert model.explicit_euler is False
     explicit = build_torso(AnatomyConfig.from_mapping(mutated(raw, "integrator", "explicit_euler")))
     assert explicit.explicit_euler is True
