@@ -13,16 +13,19 @@ real_time_factor, simulate_stage_s
     This is the speed a user sees, frame recording and divergence checks included. A short run first
     loads (or compiles) numba's kernels so compilation is not timed. ``real_time_factor_target`` is
     the design's floor (the speed target in ``sim.measure``, which the run report shows);
-    ``real_time_factor_goal`` the speed the project aims at (a 28 us step at the 1/720 s step);
+    ``real_time_factor_goal`` the speed the project aims at (a 56 us step at the 1/360 s step);
     higher is faster.
 step_us_total
     Wall time of one full coupled step (``mj_step1`` + ``Simulator.forces_and_soft_step`` +
     ``mj_step2``), averaged over 5000 steps that start from the state reached after 1000 steps of
     the casual style, without recording frames.
-step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressure, step_us_integration
+step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressure, step_us_integration,
+step_us_skeleton
     The parts of that step, each timed alone: the MuJoCo calls on the same model and state; then each
     numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
-    state (integration = ``integrate_vertices`` + ``anchor_forces_to_bodies``).
+    state (pressure = ``gut_pressure``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
+    skeleton = the skeleton's implicit step (``sim.skeleton.skeleton_step``: MuJoCo's smooth force
+    once more, a solve with the factored matrix and a product with the mass matrix).
 step_us_python_overhead
     ``step_us_total`` minus the sum of the parts: what the step pays beyond its kernels (Python calls,
     zeroing the scratch buffers). Each part timed from Python includes its own call dispatch, which
@@ -132,7 +135,9 @@ from sim.anatomy import build_torso  # noqa: E402
 from sim.measure import SPEED_TARGET  # noqa: E402
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_forces_numpy  # noqa: E402
 from sim.simulate import Simulator, simulate  # noqa: E402
-from sim.soft import integrate_vertices, pressure_forces  # noqa: E402
+from sim.simulate import MUJOCO_STEPS  # noqa: E402
+from sim.skeleton import skeleton_step  # noqa: E402
+from sim.soft import gut_pressure, integrate_gut  # noqa: E402
 
 STYLE = "casual"
 RTF_SECONDS = 30.0       #: recorded seconds of the real-time-factor run
@@ -252,8 +257,9 @@ def step_timings(model, style) -> dict[str, float]:
     muscle_inputs = (node_pos, node_vel, model.element_i, model.element_j, model.element_rest_length,
                      model.element_kac, model.element_kpe, model.element_b, model.element_channel,
                      model.element_tension_only, chan_a[n], chan_r[n])
-    element_forces(*muscle_inputs, node_force, a_count, damp_jac)
-    reference = element_forces_numpy(*muscle_inputs)
+    stiff_dt = sim.implicit_dt
+    element_forces(*muscle_inputs, node_force, a_count, damp_jac, stiff_dt)
+    reference = element_forces_numpy(*muscle_inputs, stiff_dt=stiff_dt)
     scale = float(np.max(np.abs(reference)))
     np.testing.assert_allclose(node_force, reference, rtol=AGREEMENT_RTOL, atol=AGREEMENT_RTOL * scale,
                                err_msg="element_forces (numba) and element_forces_numpy disagree")
@@ -261,15 +267,16 @@ def step_timings(model, style) -> dict[str, float]:
     gut_pos, gut_vel = node_pos[a_count:], node_vel[a_count:]
     gut_force = node_force[a_count:].copy()
     gut_force += sim.external_force
-    pressure_args = (gut_pos, sim._faces, model.gut_rest_volume, model.kappa, gut_force, sim._face_normals)
-    pressure_forces(*pressure_args)
+    grad6 = np.zeros_like(gut_pos)
+    pressure_args = (gut_pos, sim._faces, model.gut_rest_volume, model.kappa, gut_force, grad6)
+    _, _, pressure_stiffness = gut_pressure(*pressure_args)
     node_force[a_count:] = gut_force
 
     out["anchor_kinematics"] = per_call_us(anchor_kinematics, anchor_args, KERNEL_CALLS)
     out["muscle_forces"] = per_call_us(element_forces, muscle_inputs + (node_force.copy(), a_count,
-                                                                         damp_jac.copy()), KERNEL_CALLS)
+                                                                         damp_jac.copy(), stiff_dt), KERNEL_CALLS)
     out["muscle_numpy"] = per_call_us(element_forces_numpy, muscle_inputs, NUMPY_CALLS)
-    out["pressure"] = per_call_us(pressure_forces, pressure_args[:4] + (gut_force.copy(), sim._face_normals),
+    out["pressure"] = per_call_us(gut_pressure, pressure_args[:4] + (gut_force.copy(), grad6.copy()),
                                   KERNEL_CALLS)
 
     # Integration advances the vertices in place: work on copies, reset before every repetition.
@@ -281,14 +288,26 @@ def step_timings(model, style) -> dict[str, float]:
         int_pos[:] = gut_pos
         int_vel[:] = gut_vel
 
+    solved = np.zeros((len(gut_pos), 6))
+
     def integration():
         for _ in range(KERNEL_CALLS):
-            integrate_vertices(int_pos, int_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, False)
+            integrate_gut(int_pos, int_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, grad6,
+                          pressure_stiffness, stiff_dt, solved)
             anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, active)
 
     reset_vertices()
     integration()
     out["integration"] = best_of(integration, reset_vertices) / KERNEL_CALLS * 1e6
+
+    # The skeleton's implicit step (sim.skeleton), on the state just after this step's forces.
+    sk = sim.skeleton
+    if sk is None or MUJOCO_STEPS is None:
+        out["skeleton"] = 0.0
+        return out
+    skeleton_args = (*MUJOCO_STEPS[2:], m._address, d._address, d.qfrc_applied, d.qfrc_smooth, d.qvel,
+                     sk.factor, sk.stiffness_dt, sk.damping_dt, sk.accel, sk.product)
+    out["skeleton"] = per_call_us(skeleton_step, skeleton_args, KERNEL_CALLS)
     return out
 
 
@@ -303,7 +322,7 @@ def main() -> None:
 
     rtf, simulate_stage_s = real_time_factor(model, style)
     us = step_timings(model, style)
-    parts = ("mujoco", "anchor_kinematics", "muscle_forces", "pressure", "integration")
+    parts = ("mujoco", "anchor_kinematics", "muscle_forces", "pressure", "integration", "skeleton")
     overhead = us["total"] - sum(us[p] for p in parts)
 
     core = "unpinned" if cpu is None else f"pinned to cpu {cpu}"

@@ -86,9 +86,13 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
     gut_offset : int
         Index of the first soft node.
     damp_jac : (G, 3, 3) float64 [N s/m]
-        For soft nodes (index >= gut_offset) the damping Jacobian b u u^T of every element that is not
-        clamped is added to its upper triangle, so the integrator can treat damping implicitly per
-        vertex.
+        For soft nodes (index >= gut_offset) the Jacobian of every element that is not clamped is
+        added to its upper triangle, so the integrator can treat it implicitly per vertex:
+        b u u^T + stiff_dt (k u u^T + T / l (I - u u^T)), k the element's stiffness (kpe plus the
+        active a kac) and T its tension; an element between two soft nodes adds its stiffness twice.
+    stiff_dt : float [s]
+        The step over which stiffness is taken implicitly (linearised backward Euler), 0 for none:
+        every element then also damps by stiff_dt k along itself, on both ends.
     """
     for e in range(ei.shape[0]):
         i, j = ei[e], ej[e]
@@ -187,7 +191,7 @@ def anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, coun
 
 
 def element_forces_numpy(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
-                         chan_a, chan_r):
+                         chan_a, chan_r, stiff_dt=0.0):
     """Reference: the same forces as ``element_forces`` with vectorised numpy and ``np.add.at``.
 
     No damping Jacobian (the reference is for forces only).
@@ -195,6 +199,8 @@ def element_forces_numpy(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damp
     Parameters
     ----------
     node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r
+        As for :func:`element_forces`.
+    stiff_dt : float [s]
         As for :func:`element_forces`.
 
     Returns
@@ -212,7 +218,9 @@ def element_forces_numpy(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damp
     ch = np.where(active, channel, 0)
     f = -kpe * (length - rest_length) - damping * ldot
     f = f - np.where(active, chan_a[ch] * kac * (length - chan_r[ch] * rest_length), 0.0)
-    f = np.where(tension_only & (f > 0.0), 0.0, f)
+    clamped = tension_only & (f > 0.0)
+    stiffness = kpe + np.where(active, chan_a[ch] * kac, 0.0)
+    f = np.where(clamped, 0.0, f - stiff_dt * stiffness * ldot)
     f = np.where(ok, f, 0.0)
     fv = f[:, None] * u
     out = np.zeros_like(node_pos)

@@ -46,6 +46,9 @@ SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 #: s on the recording's first pose before following it: the arms sag under their weight and the soft
 #: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
 SETTLE_S = 6.0
+#: s; the layer's own step (1/720 s). Its soft bodies' points are integrated semi-implicitly, damping
+#: implicit and stiffness explicit, and at the torso's 1/360 s they diverge in the first settling step.
+TIMESTEP = 1.0 / 720.0
 TRUNK_BLOCK_FRAMES = 64   #: frames whose trunk poses are interpolated at once
 VOLUME_BLOCK_FRAMES = 256  #: frames per block of the volume check after the run (bounds its temporaries)
 
@@ -168,7 +171,7 @@ def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
 def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool = False) -> SecondaryRecording:
     """Run the secondary layer through a torso recording (one way: the trunk is prescribed).
 
-    It steps with the torso's own timestep and gravity.
+    It steps with its own ``TIMESTEP`` and the torso's gravity.
 
     Parameters
     ----------
@@ -187,7 +190,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     SimulationDiverged
         On non-finite positions.
     """
-    TIMESTEP, GRAVITY = model.timestep, model.gravity
+    GRAVITY = model.gravity
     # ---- rest pose of the trunk: every bone's origin when the MJCF is at its rest configuration
     trunk = mujoco.MjModel.from_xml_string(model.mjcf)
     trunk_data = mujoco.MjData(trunk)

@@ -153,7 +153,7 @@ def _within(call):
     (["run", "--seconds", "100000"], ["--seconds", f"at most {MAX_SIMULATED_S:g} s"]),
     (["simulate", "--scenario", "impact", "--seconds", "1e9"], ["--seconds", f"at most {MAX_SIMULATED_S:g} s"]),
     (["simulate", "--seconds", "30", "--warmup", "1190"], ["--warmup", f"at most {MAX_SIMULATED_S:g} s"]),
-    (["simulate", "--seconds", "200", "--fps", "720"], ["--seconds", f"at most {MAX_FRAMES} frames"]),
+    (["simulate", "--seconds", "210", "--fps", "360"], ["--seconds", f"at most {MAX_FRAMES} frames"]),
     (["simulate", "--seconds", "100", "--fps", "100", "--set", "timestep=1e-5"], ["timestep", "steps", "1e-05"]),
     (["simulate", "--scenario", "impact", "--seconds", "100", "--set", "timestep=1e-5"], ["timestep", "steps"]),
     (["simulate", "--scenario", "impact", "--seconds", "0.01"], ["--seconds", "the ball lands"]),

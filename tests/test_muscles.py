@@ -32,7 +32,7 @@ def run_kernel(model, pos, vel, chan_a, chan_r):
     jac = np.zeros((model.gut_vertex_count, 3, 3))
     element_forces(pos, vel, model.element_i, model.element_j, model.element_rest_length, model.element_kac,
                    model.element_kpe, model.element_b, model.element_channel, model.element_tension_only,
-                   chan_a, chan_r, force, model.anchor_count, jac)
+                   chan_a, chan_r, force, model.anchor_count, jac, 0.0)
     return force, jac
 
 
@@ -130,7 +130,7 @@ def one_element(length, *, l0=0.1, kac=0.0, kpe=100.0, b=0.0, channel=PASSIVE, t
             np.array([kpe]), np.array([b]), np.array([channel], np.int32), np.array([tension_only]),
             chan_a, chan_r)
     force = np.zeros((2, 3))
-    element_forces(*args, force, 2, np.zeros((0, 3, 3)))
+    element_forces(*args, force, 2, np.zeros((0, 3, 3)), 0.0)
     np.testing.assert_array_equal(force[0], -force[1])
     np.testing.assert_allclose(element_forces_numpy(*args), force, rtol=1e-12, atol=1e-15)
     along = float(force[1] @ u)
@@ -193,8 +193,97 @@ def test_damping_jacobian_of_a_single_gut_element():
     jac = np.zeros((1, 3, 3))
     element_forces(pos, np.zeros_like(pos), np.array([0], np.int32), np.array([2], np.int32), np.array([0.04]),
                    np.array([0.0]), np.array([10.0]), np.array([6.0]), np.array([PASSIVE], np.int32),
-                   np.array([False]), np.zeros(CHANNEL_COUNT), np.ones(CHANNEL_COUNT), np.zeros_like(pos), 2, jac)
+                   np.array([False]), np.zeros(CHANNEL_COUNT), np.ones(CHANNEL_COUNT), np.zeros_like(pos), 2, jac, 0.0)
     np.testing.assert_allclose(jac[0], np.triu(6.0 * np.outer(u, u)), rtol=1e-12, atol=1e-15)
+
+
+# ---- implicit stiffness (stiff_dt > 0) ----------------------------------------------------------
+STIFF_DT = 1.0 / 360.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_implicit_damping_term_matches_numpy_reference_on_the_torso(model, seed):
+    pos, vel, chan_a, chan_r = perturbed(model, seed)
+    force = np.zeros_like(pos)
+    element_forces(pos, vel, model.element_i, model.element_j, model.element_rest_length, model.element_kac,
+                   model.element_kpe, model.element_b, model.element_channel, model.element_tension_only,
+                   chan_a, chan_r, force, model.anchor_count, np.zeros((model.gut_vertex_count, 3, 3)), STIFF_DT)
+    reference = element_forces_numpy(*(pos, vel, model.element_i, model.element_j, model.element_rest_length,
+                                       model.element_kac, model.element_kpe, model.element_b,
+                                       model.element_channel, model.element_tension_only, chan_a, chan_r),
+                                     stiff_dt=STIFF_DT)
+    plain, _ = run_kernel(model, pos, vel, chan_a, chan_r)
+    scale = np.abs(reference).max()
+    np.testing.assert_allclose(force, reference, rtol=1e-9, atol=1e-9 * scale)
+    assert np.abs(force - plain).max() > 1e-3 * scale  # the term is there
+
+
+def element_jacobian(pos, l0, kac, kpe, b, a, gut_offset, stiff_dt):
+    """One element from node 0 to node 1 (nodes >= gut_offset soft): the kernel's Jacobian blocks
+    (upper triangles filled to full) and the forces at zero velocity."""
+    chan_a, chan_r = np.zeros(CHANNEL_COUNT), np.ones(CHANNEL_COUNT)
+    channel = PASSIVE
+    if a > 0:
+        channel = 0
+        chan_a[0], chan_r[0] = a, 0.8
+    args = (pos, np.zeros_like(pos), np.array([0], np.int32), np.array([1], np.int32), np.array([l0]),
+            np.array([kac]), np.array([kpe]), np.array([b]), np.array([channel], np.int32), np.array([True]),
+            chan_a, chan_r)
+    force = np.zeros_like(pos)
+    jac = np.zeros((2 - gut_offset, 3, 3))
+    element_forces(*args, force, gut_offset, jac, stiff_dt)
+    full = jac + np.transpose(np.triu(jac, 1), (0, 2, 1))
+    return full, lambda p: _forces(p, args)
+
+
+def _forces(p, args):
+    force = np.zeros_like(p)
+    element_forces(p, *args[1:], force, 2, np.zeros((0, 3, 3)), 0.0)
+    return force
+
+
+def finite_difference_stiffness(forces, pos, node):
+    """-dF_node/dx_node by central differences [N/m], (3, 3)."""
+    out = np.zeros((3, 3))
+    eps = 1e-7
+    for c in range(3):
+        step = np.zeros_like(pos)
+        step[node, c] = eps
+        out[:, c] = -(forces(pos + step)[node] - forces(pos - step)[node]) / (2 * eps)
+    return out
+
+
+@pytest.mark.parametrize("l0, kac, kpe, a", [(0.04, 0.0, 2000.0, 0.0), (0.04, 40000.0, 500.0, 0.4),
+                                             (0.0, 0.0, 20000.0, 0.0)],
+                         ids=["passive", "active muscle", "zero-length attachment"])
+def test_jacobian_of_a_rigid_to_soft_element_is_damping_plus_dt_times_the_stiffness(l0, kac, kpe, a):
+    """b u u^T + dt K, K = -dF/dx of the soft end by finite differences: along the element and, from
+    its tension, sideways (all of a zero-length attachment's stiffness is sideways's T / l = k)."""
+    pos = np.array([[0.01, 0.02, 0.03], [0.01, 0.02, 0.03]])
+    pos[1] += 0.047 * np.array([0.48, 0.6, 0.64])
+    b = 6.0
+    jac, forces = element_jacobian(pos, l0, kac, kpe, b, a, 1, STIFF_DT)
+    stiffness = finite_difference_stiffness(forces, pos, 1)
+    u = (pos[1] - pos[0]) / np.linalg.norm(pos[1] - pos[0])
+    assert np.linalg.eigvalsh(stiffness).min() > 0.0  # stretched: stable in every direction
+    np.testing.assert_allclose(jac[0], b * np.outer(u, u) + STIFF_DT * stiffness, rtol=1e-6,
+                               atol=1e-6 * np.abs(jac).max())
+
+
+def test_an_element_between_two_soft_points_counts_its_stiffness_twice():
+    pos = np.array([[0.0, 0.0, 0.0], [0.03, 0.04, 0.0]])
+    jac, forces = element_jacobian(pos, 0.04, 0.0, 2000.0, 6.0, 0.0, 0, STIFF_DT)
+    u = np.array([0.6, 0.8, 0.0])
+    for node in (0, 1):
+        expected = 6.0 * np.outer(u, u) + 2.0 * STIFF_DT * finite_difference_stiffness(forces, pos, node)
+        np.testing.assert_allclose(jac[node], expected, rtol=1e-6, atol=1e-6 * np.abs(jac).max())
+
+
+def test_no_stiff_dt_leaves_the_jacobian_the_damping():
+    pos = np.array([[0.01, 0.02, 0.03], [0.04, 0.06, 0.03]])
+    jac, _ = element_jacobian(pos, 0.04, 0.0, 2000.0, 6.0, 0.0, 1, 0.0)
+    u = (pos[1] - pos[0]) / np.linalg.norm(pos[1] - pos[0])
+    np.testing.assert_allclose(jac[0], 6.0 * np.outer(u, u), rtol=1e-14, atol=1e-15)
 
 
 # ---- anchor kinematics against MuJoCo ----------------------------------------------------------

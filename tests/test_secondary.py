@@ -27,7 +27,7 @@ def uneven_recording(model):
 
 
 def test_blocks_of_frames_give_the_bits_of_frame_by_frame(model, uneven_recording, monkeypatch):
-    steps = np.round(np.diff(uneven_recording.time) / model.timestep).astype(int)
+    steps = np.round(np.diff(uneven_recording.time) / secondary.TIMESTEP).astype(int)
     assert set(steps.tolist()) == {12, 24, 36}
     batched = secondary.simulate_secondary(model, uneven_recording)
     monkeypatch.setattr(secondary, "TRUNK_BLOCK_FRAMES", 1)

@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from core.geometry import icosphere, signed_volume
-from sim.soft import integrate_vertices, mesh_volume_indexed, pressure_forces
+from sim.soft import gut_pressure, integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
 
 R = 0.1  # m, icosphere radius
 EXACT = 1e-12  # relative: only floating-point rounding separates two exact computations
@@ -299,3 +299,90 @@ def test_explicit_euler_ignores_the_damping_jacobian(state):
     with_jac = integrate(pos, vel, force, damp_jac=jac, explicit=True)
     without = integrate(pos, vel, force, explicit=True)
     assert np.array_equal(with_jac[0], without[0]) and np.array_equal(with_jac[1], without[1])
+
+
+# ---- the implicit pressure (gut_pressure, integrate_gut) ----------------------------------------
+def run_gut_pressure(points, faces, rest_volume, kappa):
+    force = np.zeros_like(points)
+    grad6 = np.full_like(points, np.nan)  # overwritten, not added to
+    volume, pressure, stiffness = gut_pressure(points, faces, rest_volume, kappa, force, grad6)
+    return volume, pressure, stiffness, force, grad6
+
+
+@pytest.mark.parametrize("ratio", [1.05, 0.95])
+def test_gut_pressure_gives_the_forces_of_pressure_forces(sphere, ratio):
+    points, faces = sphere
+    rest = ratio * kernel_volume(points, faces)
+    volume, pressure, stiffness, force, _ = run_gut_pressure(points, faces, rest, 1e5)
+    ref_volume, ref_pressure, ref_force = run_pressure(points, faces, rest, 1e5)
+    assert volume == pytest.approx(ref_volume, rel=EXACT) and pressure == pytest.approx(ref_pressure, rel=1e-12)
+    np.testing.assert_allclose(force, ref_force, rtol=1e-12, atol=1e-12 * np.abs(ref_force).max(initial=1.0))
+    # -dP/dV while it pushes, else nothing (outward only)
+    assert stiffness == (pytest.approx(1e5 * rest / volume ** 2, rel=1e-12) if pressure > 0 else 0.0)
+
+
+def test_gut_pressure_gradient_is_the_volumes(sphere):
+    """6 dV/dx against central differences of the volume."""
+    points, faces = sphere
+    _, _, _, _, grad6 = run_gut_pressure(points, faces, 1.0, 1e5)
+    rng = np.random.default_rng(8)
+    eps = 1e-7
+    for v in rng.choice(len(points), size=5, replace=False):
+        for c in range(3):
+            step = np.zeros_like(points)
+            step[v, c] = eps
+            numeric = (kernel_volume(points + step, faces) - kernel_volume(points - step, faces)) / (2 * eps)
+            assert 6.0 * numeric == pytest.approx(grad6[v, c], rel=1e-5, abs=1e-12)
+
+
+def integrate_implicit(pos, vel, force, damp_jac, free, grad6, stiffness, implicit_dt, c=15.0):
+    pos, vel = pos.copy(), vel.copy()
+    integrate_gut(pos, vel, force, damp_jac, free, MASS, c, 0.0, DT, grad6, stiffness, implicit_dt,
+                  np.zeros((len(pos), 6)))
+    return pos, vel
+
+
+@pytest.fixture
+def pressed_sphere(sphere):
+    points, faces = sphere
+    rng = np.random.default_rng(4)
+    force = np.zeros_like(points)
+    grad6 = np.zeros_like(points)
+    _, _, stiffness = gut_pressure(points, faces, 1.05 * kernel_volume(points, faces), 1e6, force, grad6)
+    vel = rng.normal(scale=0.05, size=points.shape)
+    u = rng.normal(size=(len(points), 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    jac = np.triu(40.0 * u[:, :, None] * u[:, None, :])
+    free = rng.uniform(size=len(points)) < 0.8
+    return points, vel, force + rng.normal(size=points.shape), jac, free, grad6, stiffness
+
+
+def test_integrate_gut_without_implicit_pressure_is_integrate_vertices_to_the_bit(pressed_sphere):
+    pos, vel, force, jac, free, grad6, stiffness = pressed_sphere
+    got = integrate_implicit(pos, vel, force, jac, free, grad6, stiffness, 0.0)
+    p, v = pos.copy(), vel.copy()
+    integrate_vertices(p, v, force, jac, free, MASS, 15.0, 0.0, DT, False)
+    assert np.array_equal(got[0], p) and np.array_equal(got[1], v)
+
+
+def test_integrate_gut_solves_the_whole_linearised_backward_euler_system(pressed_sphere):
+    """Sherman-Morrison against a dense solve of (A + dt h s g g^T) dv = dt F - dt h s g (g . v) over
+    the free points (A: the per-point blocks), fixed points untouched."""
+    pos, vel, force, jac, free, grad6, stiffness = pressed_sphere
+    h = 2 * DT
+    new_pos, new_vel = integrate_implicit(pos, vel, force, jac, free, grad6, stiffness, h)
+    idx = np.flatnonzero(free)
+    n = len(idx)
+    full = jac + np.transpose(np.triu(jac, 1), (0, 2, 1))
+    a = np.zeros((3 * n, 3 * n))
+    for k, g in enumerate(idx):
+        a[3 * k:3 * k + 3, 3 * k:3 * k + 3] = (MASS + DT * 15.0) * np.eye(3) + DT * full[g]
+    grad = (grad6[idx] / 6.0).ravel()
+    a += DT * h * stiffness * np.outer(grad, grad)
+    rhs = DT * (force[idx] - 15.0 * vel[idx]).ravel() - DT * h * stiffness * grad * (grad @ vel[idx].ravel())
+    dv = np.linalg.solve(a, rhs).reshape(n, 3)
+    np.testing.assert_allclose(new_vel[idx], vel[idx] + dv, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(new_pos[idx], pos[idx] + DT * (vel[idx] + dv), rtol=1e-9, atol=1e-12)
+    assert np.array_equal(new_pos[~free], pos[~free]) and np.array_equal(new_vel[~free], vel[~free])
+    plain = integrate_implicit(pos, vel, force, jac, free, grad6, stiffness, 0.0)
+    assert np.abs(plain[1] - new_vel).max() > 1e-3 * np.abs(dv).max()  # the pressure's term matters here
