@@ -220,19 +220,20 @@ def step_timings(model, style) -> dict[str, float]:
         state.node_pos[:] = node_pos0
         state.node_vel[:] = node_vel0
 
-    step1, step2, forces = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step
+    step1, step2, forces, finish = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step, sim.finish_step
     steps = range(WARM_STEPS, WARM_STEPS + STEPS)
 
     def full_steps():
         for n in steps:
             step1(m, d)
             forces(state, chan_a, chan_r, n)
-            step2(m, d)
+            finish(state)
 
-    def mujoco_steps():
+    def mujoco_steps():   # MuJoCo's part of the step: mj_step1, and mj_step2 unless the skeleton step replaces it
         for _ in steps:
             step1(m, d)
-            step2(m, d)
+            if sim.skeleton is None:
+                step2(m, d)
 
     out = {"total": best_of(full_steps, restore) / STEPS * 1e6}
     sim.check_finite(state)
@@ -300,14 +301,24 @@ def step_timings(model, style) -> dict[str, float]:
     integration()
     out["integration"] = best_of(integration, reset_vertices) / KERNEL_CALLS * 1e6
 
-    # The skeleton's implicit step (sim.skeleton), on the state just after this step's forces.
+    # The skeleton's implicit step (sim.skeleton), which ends the step in place of mj_step2, from
+    # the state just after this step's forces (restored before every repetition: it advances it).
     sk = sim.skeleton
     if sk is None or MUJOCO_STEPS is None:
         out["skeleton"] = 0.0
         return out
-    skeleton_args = (*MUJOCO_STEPS[2:], m._address, d._address, d.qfrc_applied, d.qfrc_smooth, d.qvel,
-                     sk.factor, sk.stiffness_dt, sk.damping_dt, sk.accel, sk.product)
-    out["skeleton"] = per_call_us(skeleton_step, skeleton_args, KERNEL_CALLS)
+    d.xfrc_applied[:] = xfrc
+    after_forces = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, after_forces, spec)
+    skeleton_args = (*MUJOCO_STEPS[2:], m._address, d._address, d.qfrc_smooth, d.qvel, d.qacc, d.qpos,
+                     sk.inverse, sk.stiffness_dt, sk.timestep)
+
+    def skeleton_steps():
+        for _ in range(KERNEL_CALLS):
+            skeleton_step(*skeleton_args)
+
+    skeleton_steps()
+    out["skeleton"] = best_of(skeleton_steps, lambda: mujoco.mj_setState(m, d, after_forces, spec)) / KERNEL_CALLS * 1e6
     return out
 
 

@@ -112,7 +112,8 @@ def build_mjcf(bodies: list[RigidBodySpec], cfg: Mapping, *, timestep: float, gr
     lines = [
         '<mujoco model="tidal_torso">',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-        f'  <option timestep="{timestep:.9g}" gravity="0 {-gravity:.9g} 0" integrator="Euler">',
+        # 17 digits: MuJoCo and the gut step by the very same dt
+        f'  <option timestep="{timestep:.17g}" gravity="0 {-gravity:.9g} 0" integrator="Euler">',
         '    <flag contact="disable" constraint="disable"/>',
         '  </option>',
         '  <default><geom contype="0" conaffinity="0" group="1" rgba="0.9 0.85 0.75 1"/></default>',

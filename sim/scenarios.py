@@ -137,7 +137,7 @@ def run_impact(model: TorsoModel, seconds: float = 3.0, fps: float = 60.0) -> di
             velocity += dt * (gravity + on_ball / BALL_MASS)   # semi-implicit Euler, like the gut
             centre += dt * velocity
         sim.forces_and_soft_step(state, chan_a, chan_r, 0)
-        mujoco.mj_step2(sim.mj, state.data)
+        sim.finish_step(state)
         state.time = (n + 1) * dt
         if n % every == 0:
             sim.check_finite(state, strains=False)

@@ -206,7 +206,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         return " ".join(f"{c:.9g}" for c in x)
 
     lines = ['<mujoco model="tidal_secondary">', '  <compiler angle="radian" inertiafromgeom="false"/>',
-             f'  <option timestep="{TIMESTEP:.9g}" gravity="0 {-GRAVITY:.9g} 0" integrator="Euler">',
+             f'  <option timestep="{TIMESTEP:.17g}" gravity="0 {-GRAVITY:.9g} 0" integrator="Euler">',
              '    <flag contact="disable" constraint="disable"/>', '  </option>', '  <worldbody>']
     for n in names:
         if n != "sternum":

@@ -3,7 +3,9 @@
 Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``); one numba kernel reads the
 anchor points and velocities, computes every element force and the gut pressure, turns forces on
 anchors into force + torque about each body's centre of mass (``xfrc_applied``) and advances the
-soft vertices; MuJoCo then integrates the skeleton with the same dt (``mj_step2``). The steps
+soft vertices; the skeleton is then integrated with the same dt, by ``sim.skeleton``'s implicit step
+with the default integrator (every stiffness implicit, so the step is not bounded by the stiffest
+spring), else by MuJoCo (``mj_step2``). The steps
 between recorded frames run in one compiled loop (:func:`run_steps`) that calls MuJoCo's C
 functions itself, so Python runs once a frame, not once a step; a frame's measurements are one
 compiled call too (:func:`record_frame`); everything per element or per vertex is in the kernels.
@@ -190,17 +192,17 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
               anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
               ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
               faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-              stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, mul_m, skeleton,
-              qfrc_applied, qfrc_smooth, qvel, factor, stiffness_dt, damping_dt, accel, product):
-    """Steps ``first`` .. ``stop - 1``, each ``mj_step1``, :func:`coupled_step`, ``mj_step2``, in one
-    compiled loop: no Python between them.
+              stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, check_acc, integrate_pos,
+              skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt):
+    """Steps ``first`` .. ``stop - 1``, each ``mj_step1``, :func:`coupled_step`, ``mj_step2`` (or the
+    skeleton's implicit step), in one compiled loop: no Python between them.
 
     ``step1`` and ``step2`` are MuJoCo's functions (``MUJOCO_STEPS``) called on the model and data
     at those addresses; the MuJoCo arrays (``xpos`` ...) are views of that data, so they hold what
     ``mj_step1`` has just computed. The arguments from ``faces`` to ``out`` are :func:`coupled_step`'s;
-    with ``skeleton`` true, each step's :func:`sim.skeleton.skeleton_step` follows its forces (the
-    three functions are MuJoCo's, ``qfrc_applied``, ``qfrc_smooth`` and ``qvel`` views of the data, the
-    rest a :class:`sim.skeleton.SkeletonStep`'s).
+    with ``skeleton`` true, :func:`sim.skeleton.skeleton_step` finishes each step instead of
+    ``step2`` (the four functions are MuJoCo's, ``qfrc_smooth``, ``qvel``, ``qacc`` and ``qpos`` views
+    of the data, ``inverse`` and ``stiffness_dt`` a :class:`sim.skeleton.SkeletonStep`'s).
 
     Returns
     -------
@@ -218,9 +220,10 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
         if not np.isfinite(out[1]):
             return n
         if skeleton:
-            skeleton_step(fwd_actuation, fwd_acceleration, mul_m, model_address, data_address, qfrc_applied,
-                          qfrc_smooth, qvel, factor, stiffness_dt, damping_dt, accel, product)
-        step2(model_address, data_address)
+            skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
+                          qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
+        else:
+            step2(model_address, data_address)
     return stop
 
 
@@ -466,12 +469,19 @@ class Simulator:
         if self._args_state is not state:
             self._bind(state)
         coupled_step(*self._args_head, chan_a, chan_r, n, *self._args_tail)
-        if self.skeleton is None or not math.isfinite(self._out[1]):
+
+    def finish_step(self, state: TorsoState) -> None:
+        """The end of a step (after :meth:`forces_and_soft_step`): ``mj_step2``, or with the implicit
+        integrator the skeleton's implicit step (:mod:`sim.skeleton`) in its place."""
+        if self.skeleton is None:
+            mujoco.mj_step2(self.mj, state.data)
             return
+        if self._args_state is not state:
+            self._bind(state)
         if self._addresses is None:
-            self.skeleton.apply(self.mj, state.data)
+            self.skeleton.finish(self.mj, state.data)
         else:
-            skeleton_step(*MUJOCO_STEPS[2:], *self._addresses, *self._args_skeleton[1:])
+            skeleton_step(*MUJOCO_STEPS[2:], *self._addresses, *self._args_skeleton[1:], self.skeleton.timestep)
 
     def _bind(self, state: TorsoState) -> None:
         """Collect the kernel's array arguments for ``state`` once: MjData hands out a new view object
@@ -486,15 +496,15 @@ class Simulator:
                            tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
                            self.implicit_dt, self.external_force, self._out)
         sk = self.skeleton
-        self._args_skeleton = ((True, d.qfrc_applied, d.qfrc_smooth, d.qvel, sk.factor, sk.stiffness_dt,
-                                sk.damping_dt, sk.accel, sk.product) if sk is not None else
-                               (False, *([np.zeros(0)] * 3), np.zeros((0, 0)), *([np.zeros(0)] * 4)))
+        self._args_skeleton = ((True, d.qfrc_smooth, d.qvel, d.qacc, d.qpos, sk.inverse, sk.stiffness_dt)
+                               if sk is not None else
+                               (False, *([np.zeros(0)] * 4), np.zeros((0, 0)), np.zeros(0)))
         addresses = getattr(self.mj, "_address", None), getattr(d, "_address", None)
         self._addresses = None if MUJOCO_STEPS is None or None in addresses else addresses
         self._args_state = state
 
     def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
-        """Steps ``first`` .. ``stop - 1`` (each ``mj_step1``, forces and soft step, ``mj_step2``).
+        """Steps ``first`` .. ``stop - 1`` (each ``mj_step1``, forces and soft step, :meth:`finish_step`).
 
         One compiled loop (:func:`run_steps`) when MuJoCo's library could be loaded and the bindings
         give the model's and data's addresses, else the same calls from Python; the arithmetic, and so
@@ -503,7 +513,7 @@ class Simulator:
         Returns
         -------
         int
-            ``stop``, or the first step whose gut pressure is not finite (before its ``mj_step2``).
+            ``stop``, or the first step whose gut pressure is not finite (before its :meth:`finish_step`).
         """
         if self._args_state is not state:
             self._bind(state)
@@ -513,7 +523,7 @@ class Simulator:
                 self.forces_and_soft_step(state, chan_a, chan_r, n)
                 if not math.isfinite(self._out[1]):
                     return n
-                mujoco.mj_step2(self.mj, state.data)
+                self.finish_step(state)
             return stop
         return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *self._addresses, first, stop,
                          *self._args_head, chan_a, chan_r, *self._args_tail, *MUJOCO_STEPS[2:],
@@ -540,7 +550,7 @@ class Simulator:
         """
         mujoco.mj_step1(self.mj, state.data)
         self.forces_and_soft_step(state, chan_a, chan_r, n)
-        mujoco.mj_step2(self.mj, state.data)
+        self.finish_step(state)
         state.time += self.model.timestep
         return float(self._out[0]), float(self._out[1])
 
@@ -762,7 +772,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
                 state.time = reached * dt
                 sim.check_finite(state, strains=True)
                 if reached < stop:   # not refused after all: finish that step
-                    mujoco.mj_step2(m, d)
+                    sim.finish_step(state)
                     stop = reached + 1
             n = stop
             if bar is not None:
@@ -780,7 +790,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         sim.check_finite(state, strains=frame % strain_every == 0, finite=finite)
         sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
         gut_vol[frame] = sim._out[0]
-        mujoco.mj_step2(m, d)
+        sim.finish_step(state)
         n += 1
     state.time = n_total * dt
     if bar is not None:

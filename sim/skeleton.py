@@ -1,30 +1,30 @@
 """The skeleton's side of the implicit step: MuJoCo's bodies take the stiffness of what pulls on them
 implicitly, as the gut's points do (``sim.muscles.element_forces``, ``sim.soft.integrate_gut``).
 
-MuJoCo integrates the skeleton by semi-implicit Euler. Its joint damping is implicit (``eulerdamp``),
-but the element forces tidal hands it (``xfrc_applied``) and its own joint springs are explicit, so
-the stiffest of them bound the step: the rib joints' springs on a rib's inertia about its head and
-the costal cartilage (20 kN/m springs) on the sternum's. This module takes them implicitly: the
-linearised backward Euler step of the skeleton's velocities,
+MuJoCo's Euler step is semi-implicit. Its joint damping is implicit (``eulerdamp``), but the element
+forces tidal hands it (``xfrc_applied``) and its own joint springs are explicit, so the stiffest of
+them bound the step: the rib joints' springs on a rib's inertia about its head, and the costal
+cartilage (20 kN/m springs) on the sternum's. With the default integrator tidal therefore finishes
+each step itself, from MuJoCo's dynamics, by the linearised backward Euler step of the skeleton's
+velocities:
 
-    (M + dt D + dt C) qacc = f - h K_joint qvel,
+    (M + dt D + dt C) qacc = f - h K_joint qvel,      qvel' = qvel + dt qacc,   qpos' = qpos (+) dt qvel'
 
-where f is MuJoCo's smooth force (``qfrc_smooth``: springs, gravity, Coriolis, and the element forces,
-which already carry their part of the backward Euler step, a damping of h times their stiffness),
-D is the joints' damping (MuJoCo's own implicit part), h is the implicit step
-(``implicit_dt``, normally dt), and
+f is MuJoCo's smooth force (``qfrc_smooth``, from ``mj_fwdActuation`` and ``mj_fwdAcceleration``:
+springs, damping, gravity, Coriolis and the element forces, which already carry their part of the
+backward Euler step, a damping of h times their stiffness), D the joints' damping, h the implicit
+step (``implicit_dt``, normally dt) and
 
     C = sum over elements with a rigid end of J_e^T (b_e + h k_e) u u^T J_e  +  h K_joint,
 
 J_e the Jacobian of the element's length vector by the joint velocities (a zero-length attachment
 resists in every direction: J_e^T J_e instead of the u u^T projection), k_e its stiffness at full
-activation and b_e its damping. C is built once, in the rest pose (breathing turns a rib by a
-degree or two, and C only has to bound the stiffness, not equal it), and factored once; each step
-costs one solve with the factor, MuJoCo's smooth force computed once more, and one product with M.
-
-MuJoCo is handed the result through ``qfrc_applied``: with qfrc_applied = (M + dt D) qacc - f, its
-own Euler step (which solves (M + dt D) qacc = f + qfrc_applied) takes exactly this qacc. So
-``qfrc_applied`` is tidal's, rewritten every step.
+activation and b_e its damping; M the mass matrix. The matrix is built and inverted once, in the rest
+pose: breathing turns a rib by a degree or two, and C only has to bound the stiffness, not equal it.
+A step then costs MuJoCo's smooth force, one product with the inverse, ``mj_checkAcc`` (MuJoCo's own
+blow-up check and reset, as in ``mj_step2``) and ``mj_integratePos``, which is what ``mj_step2`` would
+do after the same force with a different matrix. MuJoCo's clock (``data.time``) is not advanced;
+tidal keeps its own (``TorsoState.time``).
 """
 from __future__ import annotations
 
@@ -43,40 +43,41 @@ ZERO_LENGTH = 1e-9  #: m; a rest length below this is a zero-length attachment (
 
 
 def mujoco_functions(library: ctypes.CDLL):
-    """``mj_fwdActuation``, ``mj_fwdAcceleration`` (model, data) and ``mj_mulM`` (model, data, res,
-    vec) of a loaded MuJoCo library as ctypes functions a numba kernel can call, pointers passed as
-    ``size_t``."""
+    """``mj_fwdActuation``, ``mj_fwdAcceleration``, ``mj_checkAcc`` (model, data) and
+    ``mj_integratePos`` (model, qpos, qvel, dt) of a loaded MuJoCo library as ctypes functions a numba
+    kernel can call, pointers passed as ``size_t``."""
     two = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t)
-    four = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t)
+    integrate = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_double)
     return (two(("mj_fwdActuation", library)), two(("mj_fwdAcceleration", library)),
-            four(("mj_mulM", library)))
+            two(("mj_checkAcc", library)), integrate(("mj_integratePos", library)))
 
 
 class SkeletonStep:
-    """The factored matrix of the skeleton's implicit step and its scratch (see the module docstring).
+    """The inverted matrix of the skeleton's implicit step (see the module docstring).
 
     Parameters
     ----------
     model : TorsoModel
     mj : mujoco.MjModel
-        The compiled skeleton (a scenario's may have more bodies after the torso's).
+        The compiled skeleton: tidal's Euler model, without constraints or sensors (what the step
+        leaves out of ``mj_step2``).
     implicit_dt : float [s]
         h.
 
     Attributes
     ----------
-    factor : (V, V) float64
-        Lower Cholesky factor L of M + dt D + dt C (V = ``mj.nv``), L L^T = that matrix.
+    inverse : (V, V) float64
+        (M + dt D + dt C)^-1, V = ``mj.nv`` (symmetric).
     stiffness_dt : (V,) float64 [N s/m or N m s/rad]
         h times each joint velocity's spring stiffness (K_joint, diagonal).
-    damping_dt : (V,) float64 [kg or kg m^2]
-        dt times MuJoCo's joint damping (D).
-    accel, product : (V,) float64
-        Scratch: qacc, and M qacc.
+    timestep : float [s]
     """
 
     def __init__(self, model: TorsoModel, mj: mujoco.MjModel, implicit_dt: float):
-        dt = float(mj.opt.timestep)
+        if (mj.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or mj.nsensor or mj.nu
+                or not mj.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+            raise ValueError("the skeleton step needs an Euler model without constraints, sensors or actuators")
+        self.timestep = float(mj.opt.timestep)
         data = mujoco.MjData(mj)
         mujoco.mj_forward(mj, data)
         stiff = _element_matrix(model, mj, data, implicit_dt)
@@ -87,22 +88,21 @@ class SkeletonStep:
         mass = np.zeros((mj.nv, mj.nv))
         mujoco.mj_fullM(mj, data, mass)
         self.stiffness_dt = implicit_dt * joint_k
-        self.damping_dt = dt * np.asarray(mj.dof_damping, dtype=np.float64)
-        matrix = mass + np.diag(self.damping_dt) + dt * (stiff + np.diag(self.stiffness_dt))
-        self.factor = np.ascontiguousarray(np.linalg.cholesky(matrix))
-        self.accel = np.zeros(mj.nv)
-        self.product = np.zeros(mj.nv)
+        dt = self.timestep
+        matrix = mass + dt * np.diag(mj.dof_damping) + dt * (stiff + np.diag(self.stiffness_dt))
+        inverse = np.linalg.inv(matrix)
+        self.inverse = np.ascontiguousarray(0.5 * (inverse + inverse.T))
 
-    def apply(self, mj: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """Set ``data.qfrc_applied`` for this step (after the element forces are in ``xfrc_applied``,
-        before ``mj_step2``), through the Python bindings; :func:`skeleton_step` is the same in a
+    def finish(self, mj: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """The step's second half in place of ``mj_step2`` (after the element forces are in
+        ``xfrc_applied``), through the Python bindings; :func:`skeleton_step` is the same in a
         compiled loop, to the bit."""
-        data.qfrc_applied[:] = 0.0
         mujoco.mj_fwdActuation(mj, data)
         mujoco.mj_fwdAcceleration(mj, data)
-        implicit_accel(data.qfrc_smooth, data.qvel, self.factor, self.stiffness_dt, self.accel)
-        mujoco.mj_mulM(mj, data, self.product, self.accel)
-        applied_force(self.product, self.damping_dt, self.accel, data.qfrc_smooth, data.qfrc_applied)
+        implicit_accel(data.qfrc_smooth, data.qvel, self.inverse, self.stiffness_dt, data.qacc)
+        mujoco.mj_checkAcc(mj, data)
+        advance_velocity(data.qvel, data.qacc, self.timestep)
+        mujoco.mj_integratePos(mj, data.qpos, data.qvel, self.timestep)
 
 
 def _element_matrix(model: TorsoModel, mj: mujoco.MjModel, data: mujoco.MjData, implicit_dt: float) -> np.ndarray:
@@ -133,48 +133,43 @@ def _element_matrix(model: TorsoModel, mj: mujoco.MjModel, data: mujoco.MjData, 
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def implicit_accel(qfrc_smooth, qvel, factor, stiffness_dt, accel):
-    """accel = (L L^T)^-1 (qfrc_smooth - stiffness_dt * qvel), by forward and back substitution.
+def implicit_accel(qfrc_smooth, qvel, inverse, stiffness_dt, qacc):
+    """qacc = inverse (qfrc_smooth - stiffness_dt * qvel), a column at a time (the inner loop runs
+    along a row of the symmetric inverse, so it vectorises; each entry sums in column order).
 
     Parameters
     ----------
     qfrc_smooth, qvel : (V,) float64
-    factor : (V, V) float64
-        Lower triangular L.
+    inverse : (V, V) float64
+        Symmetric.
     stiffness_dt : (V,) float64
-    accel : (V,) float64
+    qacc : (V,) float64
         Written.
     """
-    n = accel.shape[0]
-    for r in range(n):
-        s = qfrc_smooth[r] - stiffness_dt[r] * qvel[r]
-        for c in range(r):
-            s -= factor[r, c] * accel[c]
-        accel[r] = s / factor[r, r]
-    for r in range(n - 1, -1, -1):
-        s = accel[r]
-        for c in range(r + 1, n):
-            s -= factor[c, r] * accel[c]
-        accel[r] = s / factor[r, r]
+    n = qacc.shape[0]
+    qacc[:] = 0.0
+    for c in range(n):
+        x = qfrc_smooth[c] - stiffness_dt[c] * qvel[c]
+        for r in range(n):
+            qacc[r] += inverse[c, r] * x
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def applied_force(product, damping_dt, accel, qfrc_smooth, qfrc_applied):
-    """qfrc_applied = M qacc + dt D qacc - qfrc_smooth (``product`` = M qacc), so MuJoCo's Euler
-    step takes qacc. All (V,) float64; ``qfrc_applied`` written."""
-    for r in range(accel.shape[0]):
-        qfrc_applied[r] = product[r] + damping_dt[r] * accel[r] - qfrc_smooth[r]
+def advance_velocity(qvel, qacc, dt):
+    """qvel += dt qacc (MuJoCo's Euler velocity update). Both (V,) float64."""
+    for r in range(qvel.shape[0]):
+        qvel[r] += dt * qacc[r]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def skeleton_step(fwd_actuation, fwd_acceleration, mul_m, model_address, data_address, qfrc_applied,
-                  qfrc_smooth, qvel, factor, stiffness_dt, damping_dt, accel, product):
-    """:meth:`SkeletonStep.apply` in a compiled loop: MuJoCo's functions (:func:`mujoco_functions`)
-    called on the model and data at those addresses, whose arrays ``qfrc_applied``, ``qfrc_smooth``
-    and ``qvel`` are views; the rest are the step's (:class:`SkeletonStep`)."""
-    qfrc_applied[:] = 0.0
+def skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
+                  qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+    """:meth:`SkeletonStep.finish` in a compiled loop: MuJoCo's functions (:func:`mujoco_functions`)
+    called on the model and data at those addresses, whose arrays ``qfrc_smooth``, ``qvel``, ``qacc``
+    and ``qpos`` are views; ``inverse``, ``stiffness_dt`` and ``dt`` are a :class:`SkeletonStep`'s."""
     fwd_actuation(model_address, data_address)
     fwd_acceleration(model_address, data_address)
-    implicit_accel(qfrc_smooth, qvel, factor, stiffness_dt, accel)
-    mul_m(model_address, data_address, product.ctypes.data, accel.ctypes.data)
-    applied_force(product, damping_dt, accel, qfrc_smooth, qfrc_applied)
+    implicit_accel(qfrc_smooth, qvel, inverse, stiffness_dt, qacc)
+    check_acc(model_address, data_address)
+    advance_velocity(qvel, qacc, dt)
+    integrate_pos(model_address, qpos.ctypes.data, qvel.ctypes.data, dt)

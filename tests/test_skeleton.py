@@ -10,8 +10,10 @@ import pytest
 from pipeline.config import load_anatomy, load_style
 from sim.anatomy import build_torso
 from sim.rigid import RigidBodySpec
+from sim.control import CHANNEL_COUNT
+from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from sim.simulate import MUJOCO_STEPS, SimulationDiverged, Simulator, simulate
-from sim.skeleton import applied_force, implicit_accel, skeleton_step
+from sim.skeleton import SkeletonStep, implicit_accel, skeleton_step
 
 
 # ---- rod inertia ---------------------------------------------------------------------------------
@@ -64,25 +66,84 @@ def running(model, steps=200):
 def test_the_default_integrator_steps_the_skeleton_implicitly(model):
     sim = Simulator(model)
     assert model.implicit_stiffness and sim.implicit_dt == model.timestep and sim.skeleton is not None
-    factor = sim.skeleton.factor
-    assert np.array_equal(factor, np.tril(factor)) and (np.diag(factor) > 0).all()
+    inverse = sim.skeleton.inverse
+    assert np.array_equal(inverse, inverse.T) and (np.linalg.eigvalsh(inverse) > 0).all()
 
 
-def test_mujoco_takes_exactly_the_implicit_acceleration(model):
-    """After the skeleton step, MuJoCo's own Euler step changes qvel by dt times the acceleration
-    solved for, (M + dt D + dt C) qacc = f - h K_joint qvel (checked with a dense solve)."""
+def test_the_skeleton_step_is_linearised_backward_euler(model):
+    """qacc solves (M + dt D + dt C) qacc = f - h K_joint qvel (a dense solve of the matrix built
+    again here), f being what MuJoCo's own mj_step2 would integrate; then qvel' = qvel + dt qacc and
+    qpos' = qpos integrated with qvel'."""
     sim, state, chan_a, chan_r = running(model)
     m, d = sim.mj, state.data
     mujoco.mj_step1(m, d)
     sim.forces_and_soft_step(state, chan_a, chan_r, 200)
-    qacc = sim.skeleton.accel.copy()
-    f = d.qfrc_smooth.copy()  # the force with qfrc_applied zero (computed by the skeleton step)
-    matrix = sim.skeleton.factor @ sim.skeleton.factor.T
-    np.testing.assert_allclose(matrix @ qacc, f - sim.skeleton.stiffness_dt * d.qvel, rtol=1e-9,
-                               atol=1e-9 * np.abs(f).max())
-    qvel = d.qvel.copy()
-    mujoco.mj_step2(m, d)
-    np.testing.assert_allclose((d.qvel - qvel) / model.timestep, qacc, rtol=1e-7, atol=1e-7 * np.abs(qacc).max())
+    before = mujoco.MjData(m)
+    mujoco.mj_copyData(before, m, d)
+    qvel, qpos = d.qvel.copy(), d.qpos.copy()
+    sim.finish_step(state)
+    f = d.qfrc_smooth.copy()
+    matrix = np.linalg.inv(sim.skeleton.inverse)
+    np.testing.assert_allclose(matrix @ d.qacc, f - sim.skeleton.stiffness_dt * qvel, rtol=1e-8,
+                               atol=1e-8 * np.abs(f).max())
+    np.testing.assert_allclose(d.qvel, qvel + model.timestep * d.qacc, rtol=1e-15, atol=1e-15)
+    expected = qpos.copy()
+    mujoco.mj_integratePos(m, expected, d.qvel, model.timestep)
+    np.testing.assert_array_equal(d.qpos, expected)
+    # MuJoCo's own step from the same data integrates the same force (its explicit qacc differs)
+    mujoco.mj_step2(m, before)
+    np.testing.assert_allclose(before.qfrc_smooth, f, rtol=1e-12, atol=1e-12 * np.abs(f).max())
+    assert np.abs(before.qacc - d.qacc).max() > 1e-3 * np.abs(d.qacc).max()
+
+
+def element_joint_force(model, m, d, qpos):
+    """Generalised force [N or N m] of every element on the skeleton at pose ``qpos``, the gut's
+    points held at rest, every channel fully on at r = 1 and no element clamped (so the springs are
+    smooth for finite differences)."""
+    d.qpos[:] = qpos
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    a = model.anchor_count
+    nodes = np.vstack([model.anchor_rest, model.gut_rest])
+    vel = np.zeros_like(nodes)
+    anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, m.body_rootid.astype(np.int64), model.anchor_body,
+                      model.anchor_local, nodes, vel, a)
+    force = np.zeros_like(nodes)
+    element_forces(nodes, vel, model.element_i, model.element_j, model.element_rest_length, model.element_kac,
+                   model.element_kpe, model.element_b, model.element_channel,
+                   np.zeros(model.element_count, dtype=bool), np.ones(CHANNEL_COUNT), np.ones(CHANNEL_COUNT),
+                   force, a, np.zeros((model.gut_vertex_count, 3, 3)), 0.0)
+    xfrc = np.zeros((m.nbody, 6))
+    anchor_forces_to_bodies(nodes, force, model.anchor_body, d.xipos, xfrc, a)
+    total = np.zeros(m.nv)
+    for body in range(1, m.nbody):
+        mujoco.mj_applyFT(m, d, xfrc[body, :3].copy(), xfrc[body, 3:].copy(), d.xipos[body].copy(), body, total)
+    return total
+
+
+def test_the_skeleton_matrix_holds_the_joint_space_stiffness_of_the_elements(model):
+    """The matrix's stiffness part (two matrices, built with h and 2h, differ by dt h (K + K_joint))
+    against central differences of the elements' generalised force in the rest pose."""
+    m = mujoco.MjModel.from_xml_string(model.mjcf)
+    dt, h = model.timestep, model.timestep
+    stiff = (np.linalg.inv(SkeletonStep(model, m, 2 * h).inverse) - np.linalg.inv(SkeletonStep(model, m, h).inverse))
+    stiff /= dt * h
+    joint_k = SkeletonStep(model, m, 1.0).stiffness_dt
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    rest = d.qpos.copy()
+    eps = 1e-6
+    numeric = np.zeros((m.nv, m.nv))
+    for k in range(m.nv):
+        step = np.zeros(m.nv)
+        step[k] = eps
+        plus, minus = rest.copy(), rest.copy()
+        mujoco.mj_integratePos(m, plus, step, 1.0)
+        mujoco.mj_integratePos(m, minus, -step, 1.0)
+        numeric[:, k] = -(element_joint_force(model, m, d, plus) - element_joint_force(model, m, d, minus)) / (2 * eps)
+    numeric = 0.5 * (numeric + numeric.T)
+    np.testing.assert_allclose(stiff - np.diag(joint_k), numeric, rtol=0, atol=2e-4 * np.abs(numeric).max())
+    assert np.abs(numeric).max() > 1e3
 
 
 def test_compiled_and_python_skeleton_steps_agree_to_the_bit(model):
@@ -91,25 +152,25 @@ def test_compiled_and_python_skeleton_steps_agree_to_the_bit(model):
     sim, state, chan_a, chan_r = running(model, steps=50)
     m, d = sim.mj, state.data
     mujoco.mj_step1(m, d)
-    sim.forces_and_soft_step(state, chan_a, chan_r, 50)  # compiled
-    compiled = d.qfrc_applied.copy()
-    sim.skeleton.apply(m, d)                               # the bindings, same inputs
-    assert np.array_equal(d.qfrc_applied, compiled)
-    assert np.abs(compiled).max() > 0.0
+    sim.forces_and_soft_step(state, chan_a, chan_r, 50)
+    other = mujoco.MjData(m)
+    mujoco.mj_copyData(other, m, d)
+    sim.finish_step(state)                  # compiled
+    sim.skeleton.finish(m, other)           # the bindings, same inputs
+    for name in ("qpos", "qvel", "qacc", "qfrc_smooth"):
+        assert np.array_equal(getattr(d, name), getattr(other, name)), name
+    assert np.abs(d.qacc).max() > 0.0
 
 
-def test_implicit_accel_is_a_cholesky_solve():
+def test_implicit_accel_is_a_product_with_the_inverse():
     rng = np.random.default_rng(2)
     a = rng.normal(size=(9, 9))
-    matrix = a @ a.T + 9 * np.eye(9)
-    factor = np.linalg.cholesky(matrix)
+    inverse = np.linalg.inv(a @ a.T + 9 * np.eye(9))
+    inverse = 0.5 * (inverse + inverse.T)
     f, qvel, k = rng.normal(size=9), rng.normal(size=9), rng.uniform(size=9)
-    out = np.zeros(9)
-    implicit_accel(f, qvel, factor, k, out)
-    np.testing.assert_allclose(out, np.linalg.solve(matrix, f - k * qvel), rtol=1e-12)
-    product, applied = rng.normal(size=9), np.zeros(9)
-    applied_force(product, k, out, f, applied)
-    np.testing.assert_allclose(applied, product + k * out - f, rtol=1e-15)
+    out = np.full(9, np.nan)
+    implicit_accel(f, qvel, inverse, k, out)
+    np.testing.assert_allclose(out, inverse @ (f - k * qvel), rtol=1e-12)
     assert skeleton_step is not None
 
 
