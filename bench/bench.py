@@ -134,8 +134,11 @@ from pipeline.config import load_anatomy, load_style  # noqa: E402
 from sim.anatomy import build_torso  # noqa: E402
 from sim.measure import SPEED_TARGET  # noqa: E402
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_forces_numpy  # noqa: E402
-from sim.simulate import Simulator, simulate  # noqa: E402
-from sim.simulate import MUJOCO_STEPS  # noqa: E402
+from sim.simulate import (  # noqa: E402
+    MUJOCO_STEPS,  # noqa: E402
+    Simulator,
+    simulate,
+)
 from sim.skeleton import skeleton_step  # noqa: E402
 from sim.soft import gut_pressure, integrate_gut  # noqa: E402
 

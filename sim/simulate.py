@@ -206,9 +206,12 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
 
     Returns
     -------
-    int
-        ``stop``, or the first step after whose forces the gut's pressure is not finite (its surface
-        turned inside out); that step's ``mj_step2`` has not run.
+    reached : int
+        ``stop``, or the step where the loop stopped early.
+    code : int
+        0 when it reached ``stop``; 1 when the gut's pressure after step ``reached``'s forces is not
+        finite (its surface turned inside out; that step is not finished); 2 when MuJoCo found step
+        ``reached - 1``'s acceleration unstable (and reset its data, as ``mj_step2`` does).
     """
     for n in range(first, stop):
         step1(model_address, data_address)
@@ -218,13 +221,14 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
                      faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
                      stiff_dt, external_force, out)
         if not np.isfinite(out[1]):
-            return n
+            return n, 1
         if skeleton:
-            skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
-                          qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
+            if not skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
+                                 data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+                return n + 1, 2
         else:
             step2(model_address, data_address)
-    return stop
+    return stop, 0
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -299,6 +303,77 @@ def record_frame(frame, rib_row, xpos, xmat, cvel, subtree_com, body_rootid, xqu
         activation[frame, c] = chan_a[c]
         contraction[frame, c] = chan_r[c]
     return bool(np.all(np.isfinite(node_pos)) and np.all(np.isfinite(qpos)))
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def run_frames(step1, step2, model_address, data_address, frame_steps, frame, last_frame, n, block_start, rib_base,
+               xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+               anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
+               ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
+               faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+               stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, check_acc, integrate_pos,
+               skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+               xquat, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
+               thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction, gut_vol):
+    """Frames ``frame`` .. ``last_frame - 1`` in one compiled loop: each frame's steps from step ``n``
+    (:func:`run_steps`), then its own step, recorded between its ``mj_step1`` and its forces
+    (:func:`record_frame`, into row ``frame - rib_base`` of ``rib_quats``), its gut volume kept in
+    ``gut_vol``.
+
+    ``frame_steps`` holds every frame's step; the signals ``chan_a``/``chan_r`` are the block that
+    starts at step ``block_start`` and holds all these steps. The other arguments are
+    :func:`run_steps`'s and :func:`record_frame`'s.
+
+    Returns
+    -------
+    frame : int
+        The next frame to record (``last_frame`` when done).
+    n : int
+        The next step (a stopped step's own, when it was not finished).
+    code : int
+        0 done; 1 and 2 as :func:`run_steps` (at step ``n``, or before it); 3 when the frame's nodes
+        or joint state are not finite (its forces not yet computed).
+    at_frame : bool
+        Whether the loop stopped in frame ``frame``'s own step.
+    """
+    while frame < last_frame:
+        target = frame_steps[frame]
+        if n < target:
+            reached, code = run_steps(step1, step2, model_address, data_address, n - block_start, target - block_start,
+                                      xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+                                      anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force,
+                                      damp_jac, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
+                                      chan_a, chan_r, faces, grad6, solved, rest_volume, kappa, free, mass,
+                                      viscosity, gravity, dt, explicit, stiff_dt, external_force, out,
+                                      fwd_actuation, fwd_acceleration, check_acc, integrate_pos, skeleton,
+                                      qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt)
+            if code != 0:
+                return frame, reached + block_start, code, False
+            n = target
+        step1(model_address, data_address)
+        row = n - block_start
+        if not record_frame(frame, frame - rib_base, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos,
+                            anchor_body, anchor_local, node_pos, node_vel, thorax_nodes, thorax_faces,
+                            landmark_nodes, rib_quat_index, chan_a[row], chan_r[row], thorax, gut, lung,
+                            rib_quats, body_pos, body_quat, marks, activation, contraction):
+            return frame, n, 3, True
+        coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
+                     anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
+                     ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, row,
+                     faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
+                     stiff_dt, external_force, out)
+        gut_vol[frame] = out[0]
+        if not np.isfinite(out[1]):
+            return frame, n, 1, True
+        if skeleton:
+            if not skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
+                                 data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+                return frame + 1, n + 1, 2, True
+        else:
+            step2(model_address, data_address)
+        n += 1
+        frame += 1
+    return frame, n, 0, False
 
 
 def rib_angles_from_quaternions(quaternions: np.ndarray, lift_axes: np.ndarray) -> np.ndarray:
@@ -483,6 +558,13 @@ class Simulator:
         else:
             skeleton_step(*MUJOCO_STEPS[2:], *self._addresses, *self._args_skeleton[1:], self.skeleton.timestep)
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the steps run in compiled loops that call MuJoCo's C functions (``MUJOCO_STEPS``
+        loaded, and the bindings give the model's and data's addresses); else from Python, with the
+        same arithmetic and so the same results."""
+        return MUJOCO_STEPS is not None and getattr(self.mj, "_address", None) is not None
+
     def _bind(self, state: TorsoState) -> None:
         """Collect the kernel's array arguments for ``state`` once: MjData hands out a new view object
         on every attribute access, and a step cannot afford three dozen of them."""
@@ -527,7 +609,7 @@ class Simulator:
             return stop
         return run_steps(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *self._addresses, first, stop,
                          *self._args_head, chan_a, chan_r, *self._args_tail, *MUJOCO_STEPS[2:],
-                         *self._args_skeleton)
+                         *self._args_skeleton)[0]
 
     def step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> tuple[float, float]:
         """Advance the state by one timestep.
@@ -747,6 +829,12 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     frame_tail = (thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction)
     if n_frames:   # compiled (or loaded) here too; row 0 is written again at the first frame
         record_frame(0, 0, *frame_head(warm), chan_a[0], chan_r[0], *frame_tail)
+        if sim.compiled:   # and the frame loop, over no frames
+            sim._bind(warm)
+            run_frames(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *sim._addresses, frame_steps, 0, 0, 0, 0, 0,
+                       *sim._args_head, chan_a, chan_r, *sim._args_tail, *MUJOCO_STEPS[2:], *sim._args_skeleton,
+                       warm.data.xquat, sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes,
+                       sim._rib_quat_index, *frame_tail, gut_vol)
     head = frame_head(state)
 
     bar = None
@@ -758,40 +846,101 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     m, d = sim.mj, state.data
     bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]  # MuJoCo resets itself when it blows up
     n = 0
-    # The steps between frames run in compiled spans of at most check_every steps; after each span
-    # Python checks for a blow-up (an inside-out gut stops the span early; MuJoCo counts its own
-    # unstable accelerations). A frame's step is run here: its state is recorded between mj_step1
-    # and the forces, as the anchors, volumes and rib angles are measured there. The kernels index
-    # the signals of the current block, so steps are passed to them counted from its start.
-    for frame, frame_step in enumerate([*frame_steps.tolist(), n_total]):
-        while n < frame_step:
-            stop = min(frame_step, (n // check_every + 1) * check_every)
-            chan_a, chan_r, start = signals.rows(n)
-            reached = start + sim.run_steps(state, chan_a, chan_r, n - start, stop - start)
-            if reached < stop or bad_qacc.number:
-                state.time = reached * dt
-                sim.check_finite(state, strains=True)
-                if reached < stop:   # not refused after all: finish that step
-                    sim.finish_step(state)
-                    stop = reached + 1
-            n = stop
-            if bar is not None:
-                bar.update(stop - bar.n)
-        if frame == n_frames:
-            break
-        mujoco.mj_step1(m, d)
-        state.time = n * dt
-        chan_a, chan_r, start = signals.rows(n)
-        rib_row = frame % len(rib_quats)
-        finite = record_frame(frame, rib_row, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
-        if rib_row == len(rib_quats) - 1 or frame == n_frames - 1:   # a block's rib angles at once
-            ribs[frame - rib_row:frame + 1] = rib_angles_from_quaternions(rib_quats[:rib_row + 1],
-                                                                         model.rib_lift_axes)
-        sim.check_finite(state, strains=frame % strain_every == 0, finite=finite)
-        sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
-        gut_vol[frame] = sim._out[0]
+
+    def stopped(n_at: int, code: int) -> None:
+        """A compiled loop stopped early at step ``n_at``: name what blew up (always, but for a gut
+        whose pressure is not finite while nothing else is: that step is then finished here)."""
+        state.time = n_at * dt
+        sim.check_finite(state, strains=True)
+        if code != 1:
+            raise SimulationDiverged(state.time, "the simulation", "non-finite state")
         sim.finish_step(state)
-        n += 1
+
+    def old_frames_loop() -> None:
+        """The same loop from Python: steps in spans of check_every, a frame's step here."""
+        nonlocal n
+        # The steps between frames run in compiled spans of at most check_every steps; after each span
+        # Python checks for a blow-up (an inside-out gut stops the span early; MuJoCo counts its own
+        # unstable accelerations). A frame's step is run here: its state is recorded between mj_step1
+        # and the forces, as the anchors, volumes and rib angles are measured there. The kernels index
+        # the signals of the current block, so steps are passed to them counted from its start.
+        for frame, frame_step in enumerate([*frame_steps.tolist(), n_total]):
+            while n < frame_step:
+                stop = min(frame_step, (n // check_every + 1) * check_every)
+                chan_a, chan_r, start = signals.rows(n)
+                reached = start + sim.run_steps(state, chan_a, chan_r, n - start, stop - start)
+                if reached < stop or bad_qacc.number:
+                    state.time = reached * dt
+                    sim.check_finite(state, strains=True)
+                    if reached < stop:   # not refused after all: finish that step
+                        sim.finish_step(state)
+                        stop = reached + 1
+                n = stop
+                if bar is not None:
+                    bar.update(stop - bar.n)
+            if frame == n_frames:
+                break
+            mujoco.mj_step1(m, d)
+            state.time = n * dt
+            chan_a, chan_r, start = signals.rows(n)
+            rib_row = frame % len(rib_quats)
+            finite = record_frame(frame, rib_row, *head, chan_a[n - start], chan_r[n - start], *frame_tail)
+            if rib_row == len(rib_quats) - 1 or frame == n_frames - 1:   # a block's rib angles at once
+                ribs[frame - rib_row:frame + 1] = rib_angles_from_quaternions(rib_quats[:rib_row + 1],
+                                                                             model.rib_lift_axes)
+            sim.check_finite(state, strains=frame % strain_every == 0, finite=finite)
+            sim.forces_and_soft_step(state, chan_a, chan_r, n - start)
+            gut_vol[frame] = sim._out[0]
+            sim.finish_step(state)
+            n += 1
+
+    if sim.compiled:
+        # Compiled spans of frames (of steps alone in the warm-up), each inside one block of signals
+        # and one block of rib quaternions, of at most strain_every frames, so Python checks every
+        # element's strain (and MuJoCo's warning) every STRAIN_CHECK_PERIOD_S. With MuJoCo's own
+        # step (no skeleton step) a span is one frame, since MuJoCo's blow-up warning is only seen
+        # between spans; the skeleton step stops the loop itself.
+        sim._bind(state)
+        frame_cap = strain_every if sim.skeleton is not None else 1
+        step_span = n_total if sim.skeleton is not None else check_every
+        loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], *sim._addresses)
+        record_args = (d.xquat, sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
+                       *frame_tail, gut_vol)
+        frame, rib_base = 0, 0
+        while n < n_total:
+            chan_a, chan_r, start = signals.rows(n)
+            block_end = start + len(chan_a)
+            last = min(int(np.searchsorted(frame_steps, block_end)), (frame // frame_cap + 1) * frame_cap,
+                       rib_base + len(rib_quats) if n_frames else 0, n_frames)
+            framed = last > frame
+            if not framed:   # no frame in this block: steps alone, to its end or the next frame's step
+                target = min(block_end, n_total, int(frame_steps[frame]) if frame < n_frames else n_total,
+                             (n // step_span + 1) * step_span)
+                reached, code = run_steps(*loop_head, n - start, target - start, *sim._args_head, chan_a, chan_r,
+                                          *sim._args_tail, *MUJOCO_STEPS[2:], *sim._args_skeleton)
+                n = reached + start
+                if code:
+                    stopped(n, code)
+                    n += 1
+            else:
+                frame, n, code, at_frame = run_frames(*loop_head, frame_steps, frame, last, n, start, rib_base,
+                                                      *sim._args_head, chan_a, chan_r, *sim._args_tail,
+                                                      *MUJOCO_STEPS[2:], *sim._args_skeleton, *record_args)
+                if code:
+                    stopped(n, code)
+                    n += 1
+                    frame += at_frame
+                if frame - rib_base == len(rib_quats) or frame == n_frames:   # a block's rib angles at once
+                    ribs[rib_base:frame] = rib_angles_from_quaternions(rib_quats[:frame - rib_base],
+                                                                       model.rib_lift_axes)
+                    rib_base = frame
+            state.time = n * dt
+            if bad_qacc.number or n == block_end or (framed and frame % strain_every == 0):
+                sim.check_finite(state, strains=True)
+            if bar is not None:
+                bar.update(n - bar.n)
+    else:
+        old_frames_loop()
     state.time = n_total * dt
     if bar is not None:
         bar.close()

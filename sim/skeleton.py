@@ -166,10 +166,31 @@ def skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, mod
                   qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
     """:meth:`SkeletonStep.finish` in a compiled loop: MuJoCo's functions (:func:`mujoco_functions`)
     called on the model and data at those addresses, whose arrays ``qfrc_smooth``, ``qvel``, ``qacc``
-    and ``qpos`` are views; ``inverse``, ``stiffness_dt`` and ``dt`` are a :class:`SkeletonStep`'s."""
+    and ``qpos`` are views; ``inverse``, ``stiffness_dt`` and ``dt`` are a :class:`SkeletonStep`'s.
+
+    Returns
+    -------
+    bool
+        False when the acceleration was unstable (``mj_checkAcc`` then warned and reset the data).
+    """
     fwd_actuation(model_address, data_address)
     fwd_acceleration(model_address, data_address)
     implicit_accel(qfrc_smooth, qvel, inverse, stiffness_dt, qacc)
+    ok = stable_accel(qacc)
     check_acc(model_address, data_address)
     advance_velocity(qvel, qacc, dt)
     integrate_pos(model_address, qpos.ctypes.data, qvel.ctypes.data, dt)
+    return ok
+
+
+#: MuJoCo's bound on a sane value (``mjMAXVAL``): ``mj_checkAcc`` resets the data beyond it
+MAX_VALUE = 1e10
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def stable_accel(qacc):
+    """Whether every entry is finite and within MAX_VALUE (what ``mj_checkAcc`` accepts). (V,)."""
+    for r in range(qacc.shape[0]):
+        if not abs(qacc[r]) <= MAX_VALUE:   # also false for NaN
+            return False
+    return True

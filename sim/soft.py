@@ -142,10 +142,10 @@ def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity
             vel[g, 1] += fy / mass
             vel[g, 2] += fz / mass
             continue
-        c00, c01, c02, c11, c12, c22, det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
-        vel[g, 0] += (c00 * fx + c01 * fy + c02 * fz) / det
-        vel[g, 1] += (c01 * fx + c11 * fy + c12 * fz) / det
-        vel[g, 2] += (c02 * fx + c12 * fy + c22 * fz) / det
+        c00, c01, c02, c11, c12, c22, inv_det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
+        vel[g, 0] += (c00 * fx + c01 * fy + c02 * fz) * inv_det
+        vel[g, 1] += (c01 * fx + c11 * fy + c12 * fz) * inv_det
+        vel[g, 2] += (c02 * fx + c12 * fy + c22 * fz) * inv_det
         pos[g, 0] += dt * vel[g, 0]
         pos[g, 1] += dt * vel[g, 1]
         pos[g, 2] += dt * vel[g, 2]
@@ -153,8 +153,9 @@ def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _vertex_cofactors(damp_jac, g, md, dt):
-    """Cofactors (upper triangle) and determinant of vertex g's A = md I + dt C (C: the upper triangle
-    of ``damp_jac[g]``). A is SPD: m I plus a positive semi-definite term, so A^-1 b = cof b / det."""
+    """Cofactors (upper triangle) and the reciprocal determinant of vertex g's A = md I + dt C (C: the
+    upper triangle of ``damp_jac[g]``). A is SPD: m I plus a positive semi-definite term, so
+    A^-1 b = (cof b) / det; one division a vertex instead of one per component solved."""
     a00 = md + dt * damp_jac[g, 0, 0]
     a01 = dt * damp_jac[g, 0, 1]
     a02 = dt * damp_jac[g, 0, 2]
@@ -168,7 +169,7 @@ def _vertex_cofactors(damp_jac, g, md, dt):
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     det = a00 * c00 + a01 * c01 + a02 * c02
-    return c00, c01, c02, c11, c12, c22, det
+    return c00, c01, c02, c11, c12, c22, 1.0 / det
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -268,14 +269,14 @@ def integrate_gut(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt,
         fx = (force[g, 0] - c * vel[g, 0]) * dt
         fy = (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt
         fz = (force[g, 2] - c * vel[g, 2]) * dt
-        c00, c01, c02, c11, c12, c22, det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
-        yx = (c00 * fx + c01 * fy + c02 * fz) / det
-        yy = (c01 * fx + c11 * fy + c12 * fz) / det
-        yz = (c02 * fx + c12 * fy + c22 * fz) / det
+        c00, c01, c02, c11, c12, c22, inv_det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
+        yx = (c00 * fx + c01 * fy + c02 * fz) * inv_det
+        yy = (c01 * fx + c11 * fy + c12 * fz) * inv_det
+        yz = (c02 * fx + c12 * fy + c22 * fz) * inv_det
         gx, gy, gz = grad6[g, 0], grad6[g, 1], grad6[g, 2]
-        zx = (c00 * gx + c01 * gy + c02 * gz) / det
-        zy = (c01 * gx + c11 * gy + c12 * gz) / det
-        zz = (c02 * gx + c12 * gy + c22 * gz) / det
+        zx = (c00 * gx + c01 * gy + c02 * gz) * inv_det
+        zy = (c01 * gx + c11 * gy + c12 * gz) * inv_det
+        zz = (c02 * gx + c12 * gy + c22 * gz) * inv_det
         solved[g, 0], solved[g, 1], solved[g, 2] = yx, yy, yz
         solved[g, 3], solved[g, 4], solved[g, 5] = zx, zy, zz
         rate6 += gx * vel[g, 0] + gy * vel[g, 1] + gz * vel[g, 2]

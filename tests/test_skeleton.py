@@ -9,9 +9,9 @@ import pytest
 
 from pipeline.config import load_anatomy, load_style
 from sim.anatomy import build_torso
-from sim.rigid import RigidBodySpec
 from sim.control import CHANNEL_COUNT
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
+from sim.rigid import RigidBodySpec
 from sim.simulate import MUJOCO_STEPS, SimulationDiverged, Simulator, simulate
 from sim.skeleton import SkeletonStep, implicit_accel, skeleton_step
 

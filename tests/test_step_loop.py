@@ -73,7 +73,7 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
         assert contraction[frame].tobytes() == chan_r[n].tobytes()
         expected_ribs.append(sim.rib_angles_deg(state))
         sim.forces_and_soft_step(state, chan_a, chan_r, n)
-        mujoco.mj_step2(sim.mj, d)
+        sim.finish_step(state)
     ribs = np.degrees(rotation_angle_about(rib_quats.reshape(-1, 4), np.tile(model.rib_lift_axes, (frames, 1))))
     assert ribs.reshape(frames, 20).tobytes() == np.array(expected_ribs).tobytes()
     assert np.ptp(np.array(expected_ribs)) > 0.0   # the ribs moved between the frames
