@@ -74,13 +74,32 @@ class SkeletonStep:
     """
 
     def __init__(self, model: TorsoModel, mj: mujoco.MjModel, implicit_dt: float):
+        rest = np.vstack([model.anchor_rest, model.gut_rest])
+        stiffness = model.element_kpe + np.where(model.element_channel >= 0, model.element_kac, 0.0)
+        self._build(mj, implicit_dt, model.anchor_body, rest, model.element_i, model.element_j, stiffness,
+                    model.element_b, model.element_rest_length, model.anchor_count)
+
+    @classmethod
+    def for_elements(cls, mj: mujoco.MjModel, implicit_dt: float, anchor_body: np.ndarray, rest_nodes: np.ndarray,
+                     ei: np.ndarray, ej: np.ndarray, stiffness: np.ndarray, damping: np.ndarray,
+                     rest_length: np.ndarray, n_anchor: int) -> "SkeletonStep":
+        """The step for any skeleton and elements: nodes 0 .. n_anchor - 1 are anchors on the bodies
+        ``anchor_body`` (A,), the rest soft points; ``rest_nodes`` (N, 3) [m] are every node at rest
+        (the pose ``mj`` compiles to); ``stiffness`` (E,) [N/m] is each element's at full activation."""
+        step = cls.__new__(cls)
+        step._build(mj, implicit_dt, anchor_body, rest_nodes, ei, ej, stiffness, damping, rest_length, n_anchor)
+        return step
+
+    def _build(self, mj, implicit_dt, anchor_body, rest_nodes, ei, ej, stiffness, damping, rest_length, n_anchor):
         if (mj.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or mj.nsensor or mj.nu
                 or not mj.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise ValueError("the skeleton step needs an Euler model without constraints, sensors or actuators")
         self.timestep = float(mj.opt.timestep)
         data = mujoco.MjData(mj)
         mujoco.mj_forward(mj, data)
-        stiff = _element_matrix(model, mj, data, implicit_dt)
+        stiff = _element_matrix(mj, data, implicit_dt, np.asarray(anchor_body), np.asarray(rest_nodes),
+                                np.asarray(ei, dtype=np.int64), np.asarray(ej, dtype=np.int64),
+                                np.asarray(stiffness), np.asarray(damping), np.asarray(rest_length), n_anchor)
         joint_k = np.zeros(mj.nv)
         for jnt in range(mj.njnt):
             start = int(mj.jnt_dofadr[jnt])
@@ -105,25 +124,22 @@ class SkeletonStep:
         mujoco.mj_integratePos(mj, data.qpos, data.qvel, self.timestep)
 
 
-def _element_matrix(model: TorsoModel, mj: mujoco.MjModel, data: mujoco.MjData, implicit_dt: float) -> np.ndarray:
+def _element_matrix(mj, data, implicit_dt, anchor_body, rest, ei, ej, stiffness, damping, rest_length,
+                    n_anchor) -> np.ndarray:
     """sum_e J_e^T (b_e + h k_e) u u^T J_e over the elements with a rigid end, in the rest pose
-    ``data`` (after ``mj_forward``). Returns (V, V) float64."""
-    n_anchor = model.anchor_count
-    ei, ej = model.element_i.astype(np.int64), model.element_j.astype(np.int64)
+    ``data`` (after ``mj_forward``; ``rest`` (N, 3) is every node there). Returns (V, V) float64."""
     rigid = (ei < n_anchor) | (ej < n_anchor)
     anchors = np.unique(np.concatenate([ei[rigid & (ei < n_anchor)], ej[rigid & (ej < n_anchor)]]))
     jac = np.zeros((n_anchor, 3, mj.nv))
     rotational = np.zeros((3, mj.nv))
     for p in anchors:
-        mujoco.mj_jac(mj, data, jac[p], rotational, model.anchor_rest[p], int(model.anchor_body[p]))
-    rest = np.vstack([model.anchor_rest, model.gut_rest])
+        mujoco.mj_jac(mj, data, jac[p], rotational, rest[p], int(anchor_body[p]))
     total = np.zeros((mj.nv, mj.nv))
     for e in np.flatnonzero(rigid):
         i, j = ei[e], ej[e]
         stretch = (jac[j] if j < n_anchor else 0.0) - (jac[i] if i < n_anchor else 0.0)  # (3, V)
-        k = model.element_kpe[e] + (model.element_kac[e] if model.element_channel[e] >= 0 else 0.0)
-        weight = model.element_b[e] + implicit_dt * k
-        if model.element_rest_length[e] < ZERO_LENGTH:
+        weight = damping[e] + implicit_dt * stiffness[e]
+        if rest_length[e] < ZERO_LENGTH:
             total += weight * stretch.T @ stretch
             continue
         u = rest[j] - rest[i]
