@@ -328,16 +328,23 @@ def _module_file(name: str) -> Path | None:
 
 
 def _runtime_nodes(tree: ast.AST) -> Iterable[ast.AST]:
-    """Every node of ``tree`` except the bodies of ``if TYPE_CHECKING:`` (imports for type hints only)."""
+    """Every statement of ``tree``, at any depth, except the bodies of ``if TYPE_CHECKING:`` (imports
+    for type hints only). Imports are statements, so expressions are never walked (they are most of
+    a module's nodes)."""
     pending = [tree]
     while pending:
         node = pending.pop()
         yield node
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and isinstance(child.test, ast.Name) and child.test.id == "TYPE_CHECKING":
-                pending.extend(child.orelse)
-                continue
-            pending.append(child)
+        for field in _STATEMENT_FIELDS:
+            for child in getattr(node, field, ()):
+                if isinstance(child, ast.If) and isinstance(child.test, ast.Name) and child.test.id == "TYPE_CHECKING":
+                    pending.extend(child.orelse)
+                    continue
+                pending.append(child)
+
+
+#: the fields of a node that hold statements (or, for handlers and match cases, nodes that do)
+_STATEMENT_FIELDS = ("body", "orelse", "finalbody", "handlers", "cases")
 
 
 @functools.lru_cache(maxsize=None)
