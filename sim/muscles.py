@@ -115,12 +115,13 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
             stiffness += active
         if tension_only[e] and f > 0.0:
             continue
-        # Every element's stiffness is taken implicitly (linearised backward Euler): along the element
-        # it acts as a damping of stiff_dt times the stiffness, in the force on both ends here and in
-        # the Jacobian of its soft ends below (the rigid ends' is the rigid step's, sim.rigid_step).
-        extra = stiff_dt * stiffness
+        # With stiff_dt > 0 every element's stiffness is taken implicitly (linearised backward Euler):
+        # along the element it acts as a damping of stiff_dt times the stiffness, in the force on both
+        # ends here and in the Jacobian of its soft ends below (the rigid ends' is sim.skeleton's).
         tension = -f
-        f -= extra * ldot
+        extra = stiff_dt * stiffness
+        if stiff_dt > 0.0:
+            f -= extra * ldot
         fx, fy, fz = f * ux, f * uy, f * uz
         node_force[j, 0] += fx
         node_force[j, 1] += fy
@@ -131,14 +132,20 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
         soft_i, soft_j = i >= gut_offset, j >= gut_offset
         if not (soft_i or soft_j):
             continue
-        # The Jacobian is per vertex (Jacobi), so an element between two soft points counts twice in
-        # it: with its stiffness once, the points' opposite motion (stiffness 2k against one k in the
-        # Jacobian) outruns the step and grows once 2 dt^2 k exceeds about 4/3 of the vertex's mass.
-        # A stretched element also resists sideways motion, by tension / length (all of a zero-length
-        # attachment's stiffness is this); that part enters the Jacobian only.
-        twice = 2.0 if soft_i and soft_j else 1.0
-        side = twice * stiff_dt * tension / length if tension > 0.0 else 0.0
-        b = damping[e] + twice * extra - side
+        b = damping[e]
+        side = 0.0
+        if stiff_dt > 0.0:
+            # The Jacobian is per vertex (Jacobi), so an element between two soft points counts twice
+            # in it: with its stiffness once, the points' opposite motion (stiffness 2k against one k
+            # in the Jacobian) outruns the step and grows once 2 dt^2 k exceeds about 4/3 of the
+            # vertex's mass. A stretched element also resists sideways motion, by tension / length (all
+            # of a zero-length attachment's stiffness is this); that part enters the Jacobian only.
+            twice = 2.0 if soft_i and soft_j else 1.0
+            if tension > 0.0:
+                side = twice * stiff_dt * tension / length
+            b += twice * extra - side
+        if b == 0.0 and side == 0.0:
+            continue
         bxx, bxy, bxz = b * ux * ux + side, b * ux * uy, b * ux * uz
         byy, byz, bzz = b * uy * uy + side, b * uy * uz, b * uz * uz + side
         if soft_i:

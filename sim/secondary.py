@@ -9,9 +9,7 @@ sternum. Two pairs of volume-preserving soft bodies, the pectorals and the shoul
 (trapezius and deltoid), are attached by zero-length springs; the shoulder bodies also have a few
 internal supports. The trunk never feels any of it.
 
-It steps as the torso does by default (``implicit_euler``): every element's stiffness, each soft
-body's pressure and the arm joints' springs are taken implicitly (``sim.muscles``, ``sim.soft``,
-``sim.skeleton``), so it takes the torso's 1/360 s step.
+It steps by semi-implicit Euler (damping and drag implicit) at its own 1/720 s step (``TIMESTEP``).
 """
 from __future__ import annotations
 
@@ -33,8 +31,7 @@ from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
 from .simulate import MUJOCO_STEPS, SimulationDiverged
-from .skeleton import SkeletonStep, skeleton_step
-from .soft import gut_pressure, integrate_gut
+from .soft import integrate_vertices, pressure_forces
 
 GIRDLE_MASS, UPPER_ARM_MASS, FOREARM_MASS = 1.4, 2.0, 1.6  #: kg per side (Dempster's segment tables)
 SOFT_MASS = {"pectoral": 0.4, "shoulder": 0.6}  #: kg per body
@@ -51,9 +48,12 @@ SOFT_NAMES = ("pectoral_l", "pectoral_r", "shoulder_l", "shoulder_r")
 #: s on the recording's first pose before following it: the arms sag under their weight and the soft
 #: bodies settle onto the trunk (the slowest mode, the forearm's swing, decays in about 2 s)
 SETTLE_S = 6.0
-#: s; the layer's step (1/360 s, the torso's). Integrated with damping alone implicit, as in earlier
-#: releases, it needed 1/720 s: at 1/360 s it diverged in its first settling step.
-TIMESTEP = 1.0 / 360.0
+#: s; the layer's own step. Its soft bodies' points are integrated semi-implicitly (damping implicit,
+#: stiffness explicit): at the torso's 1/360 s they diverge in the first settling step. With the
+#: torso's implicit integrator (stiffness implicit too) 1/360 s is stable, but a few soft points
+#: settled up to 12 mm from where 1/720 s and 1/1440 s put them (those two agree within 0.06 mm),
+#: and the implicit step at 1/720 s costs more than this one.
+TIMESTEP = 1.0 / 720.0
 TRUNK_BLOCK_FRAMES = 64   #: frames whose trunk poses are interpolated at once
 VOLUME_BLOCK_FRAMES = 256  #: frames per block of the volume check after the run (bounds its temporaries)
 
@@ -140,16 +140,15 @@ class SecondaryRecording:
 def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                      anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                      ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                     faces, face_start, vertex_start, rest_volumes, kappa, grad6, solved, soft_force_scratch,
+                     faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
                      free, mass, viscosity, dt):
     """The middle of one secondary-layer step (after ``mj_step1``), in one compiled call.
 
-    The anchors' motion, every element force (stiffness implicit over ``dt``), each soft body's
-    pressure (body b's points are soft rows ``vertex_start[b]:vertex_start[b + 1]``, its faces rows
-    ``face_start[b]:face_start[b + 1]`` of ``faces``, numbered within the body, its rest volume
-    ``rest_volumes[b]``), the anchors' forces onto their bodies' ``xfrc`` (none on the prescribed
-    trunk, ``trunk_ids``) and each body's points' implicit step (:func:`sim.soft.integrate_gut`), no
-    gravity. Shapes and units as for the kernels of ``sim.muscles`` and ``sim.soft`` it calls.
+    The anchors' motion, every element force, each soft body's pressure (body b's faces are rows
+    ``face_start[b]:face_start[b + 1]`` of ``faces``, its rest volume ``rest_volumes[b]``), the
+    anchors' forces onto their bodies' ``xfrc`` (none on the prescribed trunk, ``trunk_ids``) and
+    the soft points' step, no gravity. Shapes and units as for the kernels of ``sim.muscles`` and
+    ``sim.soft`` it calls, in the order the step has always called them.
     """
     count = anchor_body.shape[0]
     anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel,
@@ -157,37 +156,30 @@ def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, tr
     force[:, :] = 0.0
     damp_jac[:, :, :] = 0.0
     element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a,
-                   chan_r, force, count, damp_jac, dt)
+                   chan_r, force, count, damp_jac, 0.0)
     soft_pos, soft_vel, soft_force = node_pos[count:], node_vel[count:], force[count:]
-    bodies = rest_volumes.shape[0]
-    stiffness = np.zeros(bodies)
-    for b in range(bodies):
-        lo, hi = vertex_start[b], vertex_start[b + 1]
-        _, _, stiffness[b] = gut_pressure(soft_pos[lo:hi], faces[face_start[b]:face_start[b + 1]], rest_volumes[b],
-                                          kappa, soft_force[lo:hi], grad6[lo:hi])
+    for b in range(rest_volumes.shape[0]):
+        lo, hi = face_start[b], face_start[b + 1]
+        pressure_forces(soft_pos, faces[lo:hi], rest_volumes[b], kappa, soft_force, face_normals[lo:hi])
     anchor_forces_to_bodies(node_pos, force, anchor_body, xipos, xfrc, count)
     for t in trunk_ids:   # one way: nothing pushes the trunk
         xfrc[t, :] = 0.0
-    soft_force_scratch[:, :] = soft_force + 0.0   # (-0.0 becomes 0.0)
-    for b in range(bodies):
-        lo, hi = vertex_start[b], vertex_start[b + 1]
-        integrate_gut(soft_pos[lo:hi], soft_vel[lo:hi], soft_force_scratch[lo:hi], damp_jac[lo:hi], free[lo:hi],
-                      mass, viscosity, 0.0, dt, grad6[lo:hi], stiffness[b], dt, solved[lo:hi])
+    soft_force_scratch[:, :] = soft_force + 0.0   # (-0.0 becomes 0.0, as the step always did)
+    integrate_vertices(soft_pos, soft_vel, soft_force_scratch, damp_jac, free, mass, viscosity, 0.0, dt, False)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def secondary_steps(step1, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
-                    poses, turns, mocap_pos, mocap_quat, mocap_rows,
+def secondary_steps(step1, step2, model_address, data_address, poses, turns, mocap_pos, mocap_quat, mocap_rows,
                     xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                     anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                     ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                    faces, face_start, vertex_start, rest_volumes, kappa, grad6, solved, soft_force_scratch,
-                    free, mass, viscosity, dt, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt):
-    """One frame's steps of the layer in one compiled loop: for each step s, the trunk's mocap bodies
-    (rows ``mocap_rows`` of MuJoCo's ``mocap_pos``/``mocap_quat``) set to ``poses[s]``/``turns[s]``
-    ((S, B, 3) and (S, B, 4)), ``mj_step1``, :func:`secondary_forces` and the arms' implicit step
-    (:func:`sim.skeleton.skeleton_step`), MuJoCo's functions called on the model and data at those
-    addresses. The rest are :func:`secondary_forces`'s arguments and the step's matrix."""
+                    faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
+                    free, mass, viscosity, dt):
+    """Steps of the layer in one compiled loop: for each step s, the trunk's mocap bodies (rows
+    ``mocap_rows`` of MuJoCo's ``mocap_pos``/``mocap_quat``) set to ``poses[s]``/``turns[s]`` ((S, B, 3)
+    and (S, B, 4)), ``mj_step1``, :func:`secondary_forces` and ``mj_step2``, MuJoCo's functions
+    (``sim.simulate.MUJOCO_STEPS``) called on the model and data at those addresses. The rest are
+    :func:`secondary_forces`'s arguments."""
     for s in range(poses.shape[0]):
         for b in range(mocap_rows.shape[0]):
             row = mocap_rows[b]
@@ -199,10 +191,9 @@ def secondary_steps(step1, fwd_actuation, fwd_acceleration, check_acc, integrate
         secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                          anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                          ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                         faces, face_start, vertex_start, rest_volumes, kappa, grad6, solved, soft_force_scratch,
+                         faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
                          free, mass, viscosity, dt)
-        skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
-                      qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
+        step2(model_address, data_address)
 
 
 def _slerp_frames(q: np.ndarray, frac: float, k: int) -> np.ndarray:
@@ -440,22 +431,18 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         mocap_quat[mocap_rows] = _slerp_frames(quaternions, frac, k)
 
     face_start = np.cumsum([0] + [len(f) for f in faces64]).astype(np.int64)
-    vertex_start = np.array([start for _, start, _ in soft_offset] + [G], dtype=np.int64)
-    local_faces = np.ascontiguousarray(np.concatenate([f - vertex_start[b] for b, f in enumerate(faces64)]))
+    all_faces = np.ascontiguousarray(np.concatenate(faces64))
+    all_normals = np.zeros((len(all_faces), 3))
     volumes0 = np.array(rest_volumes)
     scratch = np.zeros((G, 3))
     # the kernel's arguments, collected once (MjData hands out a new view on every attribute access)
     head = (d.xpos, d.xmat, d.cvel, d.subtree_com, rootid, d.xipos, xfrc, trunk_ids, a_body, a_local, node_pos,
             node_vel, force, damp_jac, ei, ej, rest_len, kac, kpe, damp, channel, tension, a_zero, r_one,
-            local_faces, face_start, vertex_start, volumes0, SOFT_KAPPA, np.zeros((G, 3)), np.zeros((G, 6)),
-            scratch, free, mass, SOFT_DRAG_RATE * mass, TIMESTEP)
-    # The arms' implicit step (sim.skeleton): the elements' stiffness in joint space, in the rest pose.
-    skeleton = SkeletonStep.for_elements(mj, TIMESTEP, a_body, rest_nodes, ei, ej, kpe, damp, rest_len, A)
+            all_faces, face_start, volumes0, SOFT_KAPPA, all_normals, scratch, free, mass, SOFT_DRAG_RATE * mass,
+            TIMESTEP)
+    # A frame's steps run in one compiled call when MuJoCo's C functions can be called from numba.
     compiled = MUJOCO_STEPS is not None and getattr(mj, "_address", None) is not None
-    finish_args = ((*MUJOCO_STEPS[2:], mj._address, d._address, d.qfrc_smooth, d.qvel, d.qacc, d.qpos,
-                    skeleton.inverse, skeleton.stiffness_dt, skeleton.timestep) if compiled else ())
-    loop_head = (MUJOCO_STEPS[0], *MUJOCO_STEPS[2:], mj._address, d._address) if compiled else ()
-    loop_tail = (d.qfrc_smooth, d.qvel, d.qacc, d.qpos, skeleton.inverse, skeleton.stiffness_dt)
+    loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], mj._address, d._address) if compiled else ()
 
     def trunk_between(k: int) -> tuple[np.ndarray, np.ndarray]:
         """The trunk's poses at the steps from frame k toward k + 1, for frame k and the frames after
@@ -476,17 +463,14 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
     def step() -> None:
         mujoco.mj_step1(mj, d)
         secondary_forces(*head)
-        if compiled:
-            skeleton_step(*finish_args)
-        else:
-            skeleton.finish(mj, d)
+        mujoco.mj_step2(mj, d)
 
     set_trunk(0, 0.0)
     mujoco.mj_forward(mj, d)
     if compiled:   # the settling steps on the first pose, in one compiled call
         first_poses = np.repeat(mocap_pos[mocap_rows][None], settle_steps, axis=0)
         first_turns = np.repeat(mocap_quat[mocap_rows][None], settle_steps, axis=0)
-        secondary_steps(*loop_head, first_poses, first_turns, mocap_pos, mocap_quat, mocap_rows, *head, *loop_tail)
+        secondary_steps(*loop_head, first_poses, first_turns, mocap_pos, mocap_quat, mocap_rows, *head)
     else:
         for _ in range(settle_steps):
             step()
@@ -509,7 +493,7 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
                 block_start, (block_poses, block_turns) = k, trunk_between(k)
             poses, turns = block_poses[k - block_start], block_turns[k - block_start]
             if compiled:   # the frame's steps in one compiled call, the same arithmetic as step()
-                secondary_steps(*loop_head, poses, turns, mocap_pos, mocap_quat, mocap_rows, *head, *loop_tail)
+                secondary_steps(*loop_head, poses, turns, mocap_pos, mocap_quat, mocap_rows, *head)
                 continue
             for s in range(frame_steps[k]):
                 mocap_pos[mocap_rows] = poses[s]

@@ -74,32 +74,17 @@ class SkeletonStep:
     """
 
     def __init__(self, model: TorsoModel, mj: mujoco.MjModel, implicit_dt: float):
-        rest = np.vstack([model.anchor_rest, model.gut_rest])
-        stiffness = model.element_kpe + np.where(model.element_channel >= 0, model.element_kac, 0.0)
-        self._build(mj, implicit_dt, model.anchor_body, rest, model.element_i, model.element_j, stiffness,
-                    model.element_b, model.element_rest_length, model.anchor_count)
-
-    @classmethod
-    def for_elements(cls, mj: mujoco.MjModel, implicit_dt: float, anchor_body: np.ndarray, rest_nodes: np.ndarray,
-                     ei: np.ndarray, ej: np.ndarray, stiffness: np.ndarray, damping: np.ndarray,
-                     rest_length: np.ndarray, n_anchor: int) -> "SkeletonStep":
-        """The step for any skeleton and elements: nodes 0 .. n_anchor - 1 are anchors on the bodies
-        ``anchor_body`` (A,), the rest soft points; ``rest_nodes`` (N, 3) [m] are every node at rest
-        (the pose ``mj`` compiles to); ``stiffness`` (E,) [N/m] is each element's at full activation."""
-        step = cls.__new__(cls)
-        step._build(mj, implicit_dt, anchor_body, rest_nodes, ei, ej, stiffness, damping, rest_length, n_anchor)
-        return step
-
-    def _build(self, mj, implicit_dt, anchor_body, rest_nodes, ei, ej, stiffness, damping, rest_length, n_anchor):
         if (mj.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or mj.nsensor or mj.nu
                 or not mj.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise ValueError("the skeleton step needs an Euler model without constraints, sensors or actuators")
         self.timestep = float(mj.opt.timestep)
         data = mujoco.MjData(mj)
         mujoco.mj_forward(mj, data)
-        stiff = _element_matrix(mj, data, implicit_dt, np.asarray(anchor_body), np.asarray(rest_nodes),
-                                np.asarray(ei, dtype=np.int64), np.asarray(ej, dtype=np.int64),
-                                np.asarray(stiffness), np.asarray(damping), np.asarray(rest_length), n_anchor)
+        rest = np.vstack([model.anchor_rest, model.gut_rest])
+        stiffness = model.element_kpe + np.where(model.element_channel >= 0, model.element_kac, 0.0)
+        stiff = _element_matrix(mj, data, implicit_dt, model.anchor_body, rest, model.element_i.astype(np.int64),
+                                model.element_j.astype(np.int64), stiffness, model.element_b,
+                                model.element_rest_length, model.anchor_count)
         joint_k = np.zeros(mj.nv)
         for jnt in range(mj.njnt):
             start = int(mj.jnt_dofadr[jnt])

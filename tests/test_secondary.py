@@ -15,8 +15,8 @@ from sim.simulate import simulate
 
 @pytest.fixture(scope="module")
 def uneven_recording(model):
-    """3 s of casual breath at 60 fps with some frames dropped: frames 4, 9-10 and 100 take 12 or 18
-    steps to the next, the rest 6, so blocks of equal step counts start and end mid-block."""
+    """3 s of casual breath at 60 fps with some frames dropped: frames 4, 9-10 and 100 take 24 or 36
+    steps to the next, the rest 12, so blocks of equal step counts start and end mid-block."""
     rec = simulate(model, load_style("casual"), seconds=3.0, fps=60.0, warmup_s=0.5)
     keep = np.ones(rec.frame_count, dtype=bool)
     keep[[5, 10, 11, 101]] = False
@@ -28,7 +28,7 @@ def uneven_recording(model):
 
 def test_blocks_of_frames_give_the_bits_of_frame_by_frame(model, uneven_recording, monkeypatch):
     steps = np.round(np.diff(uneven_recording.time) / secondary.TIMESTEP).astype(int)
-    assert set(steps.tolist()) == {6, 12, 18}
+    assert set(steps.tolist()) == {12, 24, 36}
     batched = secondary.simulate_secondary(model, uneven_recording)
     monkeypatch.setattr(secondary, "TRUNK_BLOCK_FRAMES", 1)
     monkeypatch.setattr(secondary, "VOLUME_BLOCK_FRAMES", 1)
