@@ -578,9 +578,9 @@ class Simulator:
                            tm.gut_vertex_mass, tm.gut_viscosity, tm.gut_gravity, tm.timestep, self.explicit,
                            self.implicit_dt, self.external_force, self._out)
         sk = self.skeleton
-        self._args_skeleton = ((True, d.qfrc_smooth, d.qvel, d.qacc, d.qpos, sk.inverse, sk.stiffness_dt)
-                               if sk is not None else
-                               (False, *([np.zeros(0)] * 4), np.zeros((0, 0)), np.zeros(0)))
+        # (the data's views always: the frame loop records qpos from them, with or without the step)
+        self._args_skeleton = ((sk is not None, d.qfrc_smooth, d.qvel, d.qacc, d.qpos)
+                               + ((sk.inverse, sk.stiffness_dt) if sk is not None else (np.zeros((0, 0)), np.zeros(0))))
         addresses = getattr(self.mj, "_address", None), getattr(d, "_address", None)
         self._addresses = None if MUJOCO_STEPS is None or None in addresses else addresses
         self._args_state = state

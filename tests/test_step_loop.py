@@ -90,3 +90,19 @@ def test_rib_angles_in_blocks_of_frames_are_the_angles_of_one_frame_at_a_time(mo
     single = simulate(model, breath, seconds=1.0, fps=60.0, warmup_s=0.5)
     assert blocked.rib_angles_deg.tobytes() == small.rib_angles_deg.tobytes() == single.rib_angles_deg.tobytes()
     assert np.ptp(blocked.rib_angles_deg) > 0.0
+
+
+def test_with_mujocos_own_step_the_compiled_loop_records_the_same_bits_too(monkeypatch):
+    """The semi-implicit integrator finishes each step with mj_step2 (no skeleton step): the compiled
+    frame loop must record the same frames as the Python one, rib angles included."""
+    from pipeline.config import load_anatomy
+    from sim.anatomy import build_torso
+
+    model = build_torso(load_anatomy(overrides=['integrator="semi_implicit_euler"', f"timestep={1 / 1440!r}"]))
+    breath = load_style("casual")
+    compiled = simulate(model, breath, seconds=0.5, fps=60.0, warmup_s=0.25)
+    monkeypatch.setattr(simulate_module, "MUJOCO_STEPS", None)
+    stepped = simulate(model, breath, seconds=0.5, fps=60.0, warmup_s=0.25)
+    for name in ("lung_volume_l", "gut_vertices", "rib_angles_deg", "body_quaternions"):
+        assert getattr(compiled, name).tobytes() == getattr(stepped, name).tobytes(), name
+    assert np.abs(compiled.rib_angles_deg).max() < 5.0   # degrees of a breath, not garbage
