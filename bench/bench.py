@@ -11,7 +11,9 @@ real_time_factor, simulate_stage_s
     Simulated seconds (warm-up + 30 s recorded) divided by the wall time of ``simulate()``'s step loop
     (``Recording.timing["loop_wall_seconds"]``) for ``simulate(model, casual, seconds=30, fps=60)``.
     This is the speed a user sees, frame recording and divergence checks included. A short run first
-    loads (or compiles) numba's kernels so compilation is not timed. ``real_time_factor_target`` is
+    loads (or compiles) numba's kernels so compilation is not timed. ``real_time_factor`` is the first
+    timed run in the process, ``real_time_factor_warm`` the best of two more, whose recordings reuse
+    the memory the run before freed. ``real_time_factor_target`` is
     the design's floor (the speed target in ``sim.measure``, which the run report shows);
     ``real_time_factor_goal`` the speed the project aims at (a 56 us step at the 1/360 s step);
     higher is faster.
@@ -145,6 +147,7 @@ from sim.soft import gut_pressure, integrate_gut  # noqa: E402
 STYLE = "casual"
 RTF_SECONDS = 30.0       #: recorded seconds of the real-time-factor run
 RTF_FPS = 60.0
+RTF_WARM_REPEATS = 2     #: runs after the first for real_time_factor_warm
 WARM_STEPS = 1000        #: steps run before the step timings start
 STEPS = 5000             #: steps per repetition of the full-step timing
 KERNEL_CALLS = 3000      #: calls per repetition of a kernel timing
@@ -189,15 +192,24 @@ def per_call_us(fn, args: tuple, calls: int, reset=None) -> float:
     return best_of(run, reset) / calls * 1e6
 
 
-def real_time_factor(model, style) -> tuple[float, float]:
-    """Simulated seconds per wall second of simulate()'s step loop for the 30 s casual run, and the
-    wall time of the whole simulate() call [s] (the simulate stage's own time)."""
+def real_time_factor(model, style) -> tuple[float, float, float]:
+    """Simulated seconds per wall second of simulate()'s step loop for the 30 s casual run: the first
+    such run in the process, and the best of RTF_WARM_REPEATS more (their recordings' memory reused
+    from the run before: on a virtual machine that hands freed memory back to its host, the first
+    run's fresh pages cost it up to a fifth of its time); and the wall time of the whole first
+    simulate() call [s] (the simulate stage's own time)."""
     simulate(model, style, seconds=1.0, fps=RTF_FPS, warmup_s=0.25)  # warm numba's cache
-    started = time.perf_counter()
-    rec = simulate(model, style, seconds=RTF_SECONDS, fps=RTF_FPS)
-    stage_s = time.perf_counter() - started
-    simulated = float(rec.meta["warmup_s"]) + float(rec.meta["seconds"])
-    return simulated / float(rec.timing["loop_wall_seconds"]), stage_s
+
+    def one_run() -> tuple[float, float]:
+        started = time.perf_counter()
+        rec = simulate(model, style, seconds=RTF_SECONDS, fps=RTF_FPS)
+        stage_s = time.perf_counter() - started
+        simulated = float(rec.meta["warmup_s"]) + float(rec.meta["seconds"])
+        return simulated / float(rec.timing["loop_wall_seconds"]), stage_s
+
+    first, stage_s = one_run()
+    warm = max(one_run()[0] for _ in range(RTF_WARM_REPEATS))
+    return first, warm, stage_s
 
 
 def step_timings(model, style) -> dict[str, float]:
@@ -334,7 +346,7 @@ def main() -> None:
     model = build_torso(load_anatomy())
     style = load_style(STYLE)
 
-    rtf, simulate_stage_s = real_time_factor(model, style)
+    rtf, rtf_warm, simulate_stage_s = real_time_factor(model, style)
     us = step_timings(model, style)
     parts = ("mujoco", "anchor_kinematics", "muscle_forces", "pressure", "integration", "skeleton")
     overhead = us["total"] - sum(us[p] for p in parts)
@@ -343,6 +355,7 @@ def main() -> None:
     print(f"# tidal bench: {STYLE} style, default anatomy, one core ({core})")
     lines = [
         ("real_time_factor", fmt(rtf)),
+        ("real_time_factor_warm", fmt(rtf_warm)),
         ("simulate_stage_s", fmt(simulate_stage_s)),
         ("real_time_factor_target", fmt(SPEED_TARGET)),
         ("real_time_factor_goal", fmt(REAL_TIME_FACTOR_GOAL)),

@@ -39,7 +39,7 @@ from pipeline.config import load_style, preset_names
 FPS = 30.0
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "cmu"
 #: tidal volumes measured with `tidal simulate --style NAME --seconds 30` (README; walk.toml, run.toml)
-MEASURED_TIDAL_VOLUME_L = {"casual": 0.514, "walk": 0.988, "run": 1.984}
+MEASURED_TIDAL_VOLUME_L = {"casual": 0.501, "walk": 0.982, "run": 1.960}
 
 
 def preset_styles() -> list[ScheduleStyle]:
