@@ -306,7 +306,28 @@ def record_frame(frame, rib_row, xpos, xmat, cvel, subtree_com, body_rootid, xqu
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def strain_exceeded(node_pos, ei, ej, rest_length):
+    """Whether any element is stretched or squeezed by more than STRAIN_LIMIT of its rest length (an
+    attachment spring, rest length 0: longer than ATTACHMENT_LIMIT), or has a non-finite length:
+    :meth:`Simulator.check_finite`'s test, in the same arithmetic, for the compiled frame loop."""
+    for e in range(ei.shape[0]):
+        i, j = ei[e], ej[e]
+        dx = node_pos[j, 0] - node_pos[i, 0]
+        dy = node_pos[j, 1] - node_pos[i, 1]
+        dz = node_pos[j, 2] - node_pos[i, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        rest = rest_length[e]
+        if rest > 0.0:
+            if not abs(length / rest - 1.0) <= STRAIN_LIMIT:   # also true for NaN
+                return True
+        elif not length <= ATTACHMENT_LIMIT:
+            return True
+    return False
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
 def run_frames(step1, step2, model_address, data_address, frame_steps, frame, last_frame, n, block_start, rib_base,
+               strain_every,
                xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
@@ -321,7 +342,8 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
     ``gut_vol``.
 
     ``frame_steps`` holds every frame's step; the signals ``chan_a``/``chan_r`` are the block that
-    starts at step ``block_start`` and holds all these steps. The other arguments are
+    starts at step ``block_start`` and holds all these steps. At every ``strain_every``-th frame the
+    elements' strains are checked (:func:`strain_exceeded`). The other arguments are
     :func:`run_steps`'s and :func:`record_frame`'s.
 
     Returns
@@ -332,7 +354,8 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
         The next step (a stopped step's own, when it was not finished).
     code : int
         0 done; 1 and 2 as :func:`run_steps` (at step ``n``, or before it); 3 when the frame's nodes
-        or joint state are not finite (its forces not yet computed).
+        or joint state are not finite, 4 when an element's strain is beyond its limit (the frame's
+        forces not yet computed).
     at_frame : bool
         Whether the loop stopped in frame ``frame``'s own step.
     """
@@ -357,6 +380,8 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
                             landmark_nodes, rib_quat_index, chan_a[row], chan_r[row], thorax, gut, lung,
                             rib_quats, body_pos, body_quat, marks, activation, contraction):
             return frame, n, 3, True
+        if frame % strain_every == 0 and strain_exceeded(node_pos, ei, ej, rest_length):
+            return frame, n, 4, True
         coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                      anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                      ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, row,
@@ -831,7 +856,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         record_frame(0, 0, *frame_head(warm), chan_a[0], chan_r[0], *frame_tail)
         if sim.compiled:   # and the frame loop, over no frames
             sim._bind(warm)
-            run_frames(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *sim._addresses, frame_steps, 0, 0, 0, 0, 0,
+            run_frames(MUJOCO_STEPS[0], MUJOCO_STEPS[1], *sim._addresses, frame_steps, 0, 0, 0, 0, 0, strain_every,
                        *sim._args_head, chan_a, chan_r, *sim._args_tail, *MUJOCO_STEPS[2:], *sim._args_skeleton,
                        warm.data.xquat, sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes,
                        sim._rib_quat_index, *frame_tail, gut_vol)
@@ -896,12 +921,12 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
 
     if sim.compiled:
         # Compiled spans of frames (of steps alone in the warm-up), each inside one block of signals
-        # and one block of rib quaternions, of at most strain_every frames, so Python checks every
-        # element's strain (and MuJoCo's warning) every STRAIN_CHECK_PERIOD_S. With MuJoCo's own
-        # step (no skeleton step) a span is one frame, since MuJoCo's blow-up warning is only seen
-        # between spans; the skeleton step stops the loop itself.
+        # and one block of rib quaternions. The loop stops itself at a non-finite state, an unstable
+        # acceleration (the skeleton step's) or, every STRAIN_CHECK_PERIOD_S, an element strained
+        # beyond its limit; Python then names what blew up. With MuJoCo's own step (no skeleton
+        # step) a span is one frame, since MuJoCo's blow-up warning is only seen between spans.
         sim._bind(state)
-        frame_cap = strain_every if sim.skeleton is not None else 1
+        frame_cap = n_frames + 1 if sim.skeleton is not None else 1
         step_span = n_total if sim.skeleton is not None else check_every
         loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], *sim._addresses)
         record_args = (d.xquat, sim._thorax_nodes, sim._thorax_faces, sim._landmark_nodes, sim._rib_quat_index,
@@ -924,7 +949,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
                     n += 1
             else:
                 frame, n, code, at_frame = run_frames(*loop_head, frame_steps, frame, last, n, start, rib_base,
-                                                      *sim._args_head, chan_a, chan_r, *sim._args_tail,
+                                                      strain_every, *sim._args_head, chan_a, chan_r, *sim._args_tail,
                                                       *MUJOCO_STEPS[2:], *sim._args_skeleton, *record_args)
                 if code:
                     stopped(n, code)
@@ -935,7 +960,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
                                                                        model.rib_lift_axes)
                     rib_base = frame
             state.time = n * dt
-            if bad_qacc.number or n == block_end or (framed and frame % strain_every == 0):
+            if bad_qacc.number or n == block_end:
                 sim.check_finite(state, strains=True)
             if bar is not None:
                 bar.update(n - bar.n)
