@@ -89,7 +89,7 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
         For soft nodes (index >= gut_offset) the Jacobian of every element that is not clamped is
         added to its upper triangle, so the integrator can treat it implicitly per vertex:
         b u u^T + stiff_dt (k u u^T + T / l (I - u u^T)), k the element's stiffness (kpe plus the
-        active a kac) and T its tension; an element between two soft nodes adds its stiffness twice.
+        active a kac) and T its tension, the stiffness part counted twice (below).
     stiff_dt : float [s]
         The step over which stiffness is taken implicitly (linearised backward Euler), 0 for none:
         every element then also damps by stiff_dt k along itself, on both ends.
@@ -135,12 +135,14 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
         b = damping[e]
         side = 0.0
         if stiff_dt > 0.0:
-            # The Jacobian is per vertex (Jacobi), so an element between two soft points counts twice
-            # in it: with its stiffness once, the points' opposite motion (stiffness 2k against one k
-            # in the Jacobian) outruns the step and grows once 2 dt^2 k exceeds about 4/3 of the
-            # vertex's mass. A stretched element also resists sideways motion, by tension / length (all
-            # of a zero-length attachment's stiffness is this); that part enters the Jacobian only.
-            twice = 2.0 if soft_i and soft_j else 1.0
+            # The Jacobian is per vertex (Jacobi: each end takes the element implicitly with the other
+            # end held; a bone's end likewise in sim.skeleton), so the stiffness counts twice: with it
+            # once, two ends moving against each other (stiffness 2k against one k in the Jacobian)
+            # outrun the step once 2 dt^2 k exceeds about 4/3 of their mass (for a soft point on a
+            # light rib's tip, at full intercostal drive). A stretched element also resists sideways
+            # motion, by tension / length (all of a zero-length attachment's stiffness is this); that
+            # part enters the Jacobian only.
+            twice = 2.0
             if tension > 0.0:
                 side = twice * stiff_dt * tension / length
             b += twice * extra - side

@@ -15,11 +15,13 @@ springs, damping, gravity, Coriolis and the element forces, which already carry 
 backward Euler step, a damping of h times their stiffness), D the joints' damping, h the implicit
 step (``implicit_dt``, normally dt) and
 
-    C = sum over elements with a rigid end of J_e^T (b_e + h k_e) u u^T J_e  +  h K_joint,
+    C = sum over elements with a rigid end of J_e^T (b_e + c_e h k_e) u u^T J_e  +  h K_joint,
 
 J_e the Jacobian of the element's length vector by the joint velocities (a zero-length attachment
 resists in every direction: J_e^T J_e instead of the u u^T projection), k_e its stiffness at full
-activation and b_e its damping; M the mass matrix. The matrix is built and inverted once, in the rest
+activation, b_e its damping and c_e 1 between two bones, 2 from a bone to a soft point (the soft
+point and the bone each take the element with the other end held, and that split is stable for any
+two masses only with the stiffness counted twice; see sim.muscles); M the mass matrix. The matrix is built and inverted once, in the rest
 pose: breathing turns a rib by a degree or two, and C only has to bound the stiffness, not equal it.
 A step then costs MuJoCo's smooth force, one product with the inverse, ``mj_checkAcc`` (MuJoCo's own
 blow-up check and reset, as in ``mj_step2``) and ``mj_integratePos``, which is what ``mj_step2`` would
@@ -123,7 +125,9 @@ def _element_matrix(mj, data, implicit_dt, anchor_body, rest, ei, ej, stiffness,
     for e in np.flatnonzero(rigid):
         i, j = ei[e], ej[e]
         stretch = (jac[j] if j < n_anchor else 0.0) - (jac[i] if i < n_anchor else 0.0)  # (3, V)
-        weight = damping[e] + implicit_dt * stiffness[e]
+        # an element with a soft end counts twice, as on the soft side (sim.muscles.element_forces):
+        # each side takes it implicitly with the other end held, a Jacobi split of the pair
+        weight = damping[e] + (1.0 if i < n_anchor and j < n_anchor else 2.0) * implicit_dt * stiffness[e]
         if rest_length[e] < ZERO_LENGTH:
             total += weight * stretch.T @ stretch
             continue

@@ -256,9 +256,11 @@ def finite_difference_stiffness(forces, pos, node):
 @pytest.mark.parametrize("l0, kac, kpe, a", [(0.04, 0.0, 2000.0, 0.0), (0.04, 40000.0, 500.0, 0.4),
                                              (0.0, 0.0, 20000.0, 0.0)],
                          ids=["passive", "active muscle", "zero-length attachment"])
-def test_jacobian_of_a_rigid_to_soft_element_is_damping_plus_dt_times_the_stiffness(l0, kac, kpe, a):
-    """b u u^T + dt K, K = -dF/dx of the soft end by finite differences: along the element and, from
-    its tension, sideways (all of a zero-length attachment's stiffness is sideways's T / l = k)."""
+def test_jacobian_of_a_rigid_to_soft_element_is_damping_plus_twice_dt_times_the_stiffness(l0, kac, kpe, a):
+    """b u u^T + 2 dt K, K = -dF/dx of the soft end by finite differences: along the element and, from
+    its tension, sideways (all of a zero-length attachment's stiffness is sideways's T / l = k). Twice:
+    the soft end and the bone each take the element implicitly with the other end held (a Jacobi
+    split), which is stable for any pair of masses only with the stiffness counted twice."""
     pos = np.array([[0.01, 0.02, 0.03], [0.01, 0.02, 0.03]])
     pos[1] += 0.047 * np.array([0.48, 0.6, 0.64])
     b = 6.0
@@ -266,7 +268,7 @@ def test_jacobian_of_a_rigid_to_soft_element_is_damping_plus_dt_times_the_stiffn
     stiffness = finite_difference_stiffness(forces, pos, 1)
     u = (pos[1] - pos[0]) / np.linalg.norm(pos[1] - pos[0])
     assert np.linalg.eigvalsh(stiffness).min() > 0.0  # stretched: stable in every direction
-    np.testing.assert_allclose(jac[0], b * np.outer(u, u) + STIFF_DT * stiffness, rtol=1e-6,
+    np.testing.assert_allclose(jac[0], b * np.outer(u, u) + 2.0 * STIFF_DT * stiffness, rtol=1e-6,
                                atol=1e-6 * np.abs(jac).max())
 
 

@@ -99,7 +99,8 @@ def test_the_skeleton_step_is_linearised_backward_euler(model):
 def element_joint_force(model, m, d, qpos):
     """Generalised force [N or N m] of every element on the skeleton at pose ``qpos``, the gut's
     points held at rest, every channel fully on at r = 1 and no element clamped (so the springs are
-    smooth for finite differences)."""
+    smooth for finite differences), the elements with a soft end twice as stiff (the matrix counts
+    them twice: sim.skeleton's Jacobi split)."""
     d.qpos[:] = qpos
     d.qvel[:] = 0.0
     mujoco.mj_forward(m, d)
@@ -109,8 +110,9 @@ def element_joint_force(model, m, d, qpos):
     anchor_kinematics(d.xpos, d.xmat, d.cvel, d.subtree_com, m.body_rootid.astype(np.int64), model.anchor_body,
                       model.anchor_local, nodes, vel, a)
     force = np.zeros_like(nodes)
-    element_forces(nodes, vel, model.element_i, model.element_j, model.element_rest_length, model.element_kac,
-                   model.element_kpe, model.element_b, model.element_channel,
+    twice = np.where((model.element_i >= a) | (model.element_j >= a), 2.0, 1.0)
+    element_forces(nodes, vel, model.element_i, model.element_j, model.element_rest_length,
+                   twice * model.element_kac, twice * model.element_kpe, model.element_b, model.element_channel,
                    np.zeros(model.element_count, dtype=bool), np.ones(CHANNEL_COUNT), np.ones(CHANNEL_COUNT),
                    force, a, np.zeros((model.gut_vertex_count, 3, 3)), 0.0)
     xfrc = np.zeros((m.nbody, 6))
