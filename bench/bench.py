@@ -25,7 +25,7 @@ step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressu
 step_us_skeleton
     The parts of that step, each timed alone: the MuJoCo calls on the same model and state; then each
     numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
-    state (pressure = ``gut_pressure``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
+    state (pressure = ``pressure_forces``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
     skeleton = the skeleton's implicit step (``sim.skeleton.skeleton_step``: MuJoCo's smooth force
     once more, a solve with the factored matrix and a product with the mass matrix).
 step_us_python_overhead
@@ -142,7 +142,7 @@ from sim.simulate import (  # noqa: E402
     simulate,
 )
 from sim.skeleton import skeleton_step  # noqa: E402
-from sim.soft import gut_pressure, integrate_gut  # noqa: E402
+from sim.soft import integrate_gut, pressure_forces  # noqa: E402
 
 STYLE = "casual"
 RTF_SECONDS = 30.0       #: recorded seconds of the real-time-factor run
@@ -285,14 +285,14 @@ def step_timings(model, style) -> dict[str, float]:
     gut_force += sim.external_force
     grad6 = np.zeros_like(gut_pos)
     pressure_args = (gut_pos, sim._faces, model.gut_rest_volume, model.kappa, gut_force, grad6)
-    _, _, pressure_stiffness = gut_pressure(*pressure_args)
+    _, _, pressure_stiffness = pressure_forces(*pressure_args)
     node_force[a_count:] = gut_force
 
     out["anchor_kinematics"] = per_call_us(anchor_kinematics, anchor_args, KERNEL_CALLS)
     out["muscle_forces"] = per_call_us(element_forces, muscle_inputs + (node_force.copy(), a_count,
                                                                          damp_jac.copy(), stiff_dt), KERNEL_CALLS)
     out["muscle_numpy"] = per_call_us(element_forces_numpy, muscle_inputs, NUMPY_CALLS)
-    out["pressure"] = per_call_us(gut_pressure, pressure_args[:4] + (gut_force.copy(), grad6.copy()),
+    out["pressure"] = per_call_us(pressure_forces, pressure_args[:4] + (gut_force.copy(), grad6.copy()),
                                   KERNEL_CALLS)
 
     # Integration advances the vertices in place: work on copies, reset before every repetition.

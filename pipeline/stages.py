@@ -335,8 +335,8 @@ def _runtime_nodes(tree: ast.AST) -> Iterable[ast.AST]:
     while pending:
         node = pending.pop()
         yield node
-        for field in _STATEMENT_FIELDS:
-            for child in getattr(node, field, ()):
+        for name in _STATEMENT_FIELDS:
+            for child in getattr(node, name, ()):
                 if isinstance(child, ast.If) and isinstance(child.test, ast.Name) and child.test.id == "TYPE_CHECKING":
                     pending.extend(child.orelse)
                     continue

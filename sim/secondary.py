@@ -140,15 +140,17 @@ class SecondaryRecording:
 def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                      anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                      ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                     faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
+                     faces, face_start, vertex_start, rest_volumes, kappa, grad6, soft_force_scratch,
                      free, mass, viscosity, dt):
     """The middle of one secondary-layer step (after ``mj_step1``), in one compiled call.
 
-    The anchors' motion, every element force, each soft body's pressure (body b's faces are rows
-    ``face_start[b]:face_start[b + 1]`` of ``faces``, its rest volume ``rest_volumes[b]``), the
+    The anchors' motion, every element force, each soft body's pressure (body b's points are soft
+    rows ``vertex_start[b]:vertex_start[b + 1]``, its faces rows ``face_start[b]:face_start[b + 1]``
+    of ``faces``, numbered within the body, its rest volume ``rest_volumes[b]``; ``grad6`` (G, 3) is
+    scratch), the
     anchors' forces onto their bodies' ``xfrc`` (none on the prescribed trunk, ``trunk_ids``) and
     the soft points' step, no gravity. Shapes and units as for the kernels of ``sim.muscles`` and
-    ``sim.soft`` it calls, in the order the step has always called them.
+    ``sim.soft`` it calls.
     """
     count = anchor_body.shape[0]
     anchor_kinematics(xpos, xmat, cvel, subtree_com, body_rootid, anchor_body, anchor_local, node_pos, node_vel,
@@ -159,8 +161,9 @@ def secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, tr
                    chan_r, force, count, damp_jac, 0.0)
     soft_pos, soft_vel, soft_force = node_pos[count:], node_vel[count:], force[count:]
     for b in range(rest_volumes.shape[0]):
-        lo, hi = face_start[b], face_start[b + 1]
-        pressure_forces(soft_pos, faces[lo:hi], rest_volumes[b], kappa, soft_force, face_normals[lo:hi])
+        lo, hi = vertex_start[b], vertex_start[b + 1]
+        pressure_forces(soft_pos[lo:hi], faces[face_start[b]:face_start[b + 1]], rest_volumes[b], kappa,
+                        soft_force[lo:hi], grad6[lo:hi])
     anchor_forces_to_bodies(node_pos, force, anchor_body, xipos, xfrc, count)
     for t in trunk_ids:   # one way: nothing pushes the trunk
         xfrc[t, :] = 0.0
@@ -173,7 +176,7 @@ def secondary_steps(step1, step2, model_address, data_address, poses, turns, moc
                     xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                     anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                     ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                    faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
+                    faces, face_start, vertex_start, rest_volumes, kappa, grad6, soft_force_scratch,
                     free, mass, viscosity, dt):
     """Steps of the layer in one compiled loop: for each step s, the trunk's mocap bodies (rows
     ``mocap_rows`` of MuJoCo's ``mocap_pos``/``mocap_quat``) set to ``poses[s]``/``turns[s]`` ((S, B, 3)
@@ -191,7 +194,7 @@ def secondary_steps(step1, step2, model_address, data_address, poses, turns, moc
         secondary_forces(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc, trunk_ids,
                          anchor_body, anchor_local, node_pos, node_vel, force, damp_jac,
                          ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
-                         faces, face_start, rest_volumes, kappa, face_normals, soft_force_scratch,
+                         faces, face_start, vertex_start, rest_volumes, kappa, grad6, soft_force_scratch,
                          free, mass, viscosity, dt)
         step2(model_address, data_address)
 
@@ -431,15 +434,15 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
         mocap_quat[mocap_rows] = _slerp_frames(quaternions, frac, k)
 
     face_start = np.cumsum([0] + [len(f) for f in faces64]).astype(np.int64)
-    all_faces = np.ascontiguousarray(np.concatenate(faces64))
-    all_normals = np.zeros((len(all_faces), 3))
+    vertex_start = np.array([start for _, start, _ in soft_offset] + [G], dtype=np.int64)
+    local_faces = np.ascontiguousarray(np.concatenate([f - vertex_start[b] for b, f in enumerate(faces64)]))
     volumes0 = np.array(rest_volumes)
     scratch = np.zeros((G, 3))
     # the kernel's arguments, collected once (MjData hands out a new view on every attribute access)
     head = (d.xpos, d.xmat, d.cvel, d.subtree_com, rootid, d.xipos, xfrc, trunk_ids, a_body, a_local, node_pos,
             node_vel, force, damp_jac, ei, ej, rest_len, kac, kpe, damp, channel, tension, a_zero, r_one,
-            all_faces, face_start, volumes0, SOFT_KAPPA, all_normals, scratch, free, mass, SOFT_DRAG_RATE * mass,
-            TIMESTEP)
+            local_faces, face_start, vertex_start, volumes0, SOFT_KAPPA, np.zeros((G, 3)), scratch, free, mass,
+            SOFT_DRAG_RATE * mass, TIMESTEP)
     # A frame's steps run in one compiled call when MuJoCo's C functions can be called from numba.
     compiled = MUJOCO_STEPS is not None and getattr(mj, "_address", None) is not None
     loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], mj._address, d._address) if compiled else ()

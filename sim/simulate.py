@@ -29,7 +29,7 @@ from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
 from .skeleton import SkeletonStep, mujoco_functions, skeleton_step
-from .soft import gut_pressure, integrate_gut, integrate_vertices, mesh_volume_indexed
+from .soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
 
 #: An element stretched beyond this fraction of its rest length (or an attachment spring longer
 #: than ATTACHMENT_LIMIT) means the simulation has blown up; no breathing motion comes near it.
@@ -146,8 +146,10 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
         The row of ``chan_a`` and ``chan_r`` for this step.
     faces : (K, 3) int64
         The gut's surface, outward.
-    face_normals : (K, 3) float64
-        Scratch.
+    grad6 : (G, 3) float64
+        Scratch: 6 dV/dx of the gut's volume (:func:`sim.soft.pressure_forces`).
+    solved : (G, 6) float64
+        Scratch of :func:`sim.soft.integrate_gut`.
     rest_volume : float [m^3]
     kappa : float [Pa]
     free : (G,) bool
@@ -159,6 +161,8 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     dt : float [s]
     explicit : bool
         Explicit Euler for the soft points.
+    stiff_dt : float [s]
+        The step over which stiffness is taken implicitly (the implicit integrator's dt), 0 for none.
     external_force : (G, 3) float64 [N]
         Added to the gut's points (a scenario's contact forces, else zero).
     out : (2,) float64
@@ -175,7 +179,7 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     gut_vel = node_vel[n_anchor:]
     gut_force = node_force[n_anchor:]
     gut_force += external_force
-    volume, pressure, stiffness = gut_pressure(gut_pos, faces, rest_volume, kappa, gut_force, grad6)
+    volume, pressure, stiffness = pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, grad6)
     anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, active_anchors)
     if explicit:
         integrate_vertices(gut_pos, gut_vel, gut_force, damp_jac, free, mass, viscosity, gravity, dt, True)

@@ -21,8 +21,9 @@ J_e the Jacobian of the element's length vector by the joint velocities (a zero-
 resists in every direction: J_e^T J_e instead of the u u^T projection), k_e its stiffness at full
 activation, b_e its damping and c_e 1 between two bones, 2 from a bone to a soft point (the soft
 point and the bone each take the element with the other end held, and that split is stable for any
-two masses only with the stiffness counted twice; see sim.muscles); M the mass matrix. The matrix is built and inverted once, in the rest
-pose: breathing turns a rib by a degree or two, and C only has to bound the stiffness, not equal it.
+two masses only with the stiffness counted twice; see sim.muscles); M the mass matrix. The matrix is
+built and inverted once, in the rest pose: breathing turns a rib by a degree or two, and C only has
+to bound the stiffness, not equal it.
 A step then costs MuJoCo's smooth force, one product with the inverse, ``mj_checkAcc`` (MuJoCo's own
 blow-up check and reset, as in ``mj_step2``) and ``mj_integratePos``, which is what ``mj_step2`` would
 do after the same force with a different matrix. MuJoCo's clock (``data.time``) is not advanced;

@@ -37,63 +37,6 @@ def mesh_volume_indexed(points, index, faces):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, face_normals):
-    """Add the gut's pressure forces to gut_force and return the volume and pressure.
-
-    P = kappa (V0 / V - 1) (Eq. 4). Each face pushes its three vertices by P A n / 3 (Eq. 5), and only
-    outward: when P <= 0 (the gut is larger than at rest) nothing pulls the wall in. The volume comes
-    from the same face vectors N = (b - a) x (c - a) = 2 A n, since a . (b x c) = a . N for a triangle
-    (a, b, c).
-
-    Parameters
-    ----------
-    gut_pos : (G, 3) float64 [m]
-    faces : (K, 3) int64
-        Outward winding.
-    rest_volume : float [m^3]
-        V0.
-    kappa : float [Pa]
-        Bulk modulus.
-    gut_force : (G, 3) float64 [N]
-        Added to.
-    face_normals : (K, 3) float64 [m^2]
-        Scratch for N.
-
-    Returns
-    -------
-    volume : float [m^3]
-    pressure : float [Pa]
-        inf when the surface has turned inside out (volume <= 0); no force is added then.
-    """
-    volume6 = 0.0
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay, az = gut_pos[a, 0], gut_pos[a, 1], gut_pos[a, 2]
-        e1x, e1y, e1z = gut_pos[b, 0] - ax, gut_pos[b, 1] - ay, gut_pos[b, 2] - az
-        e2x, e2y, e2z = gut_pos[c, 0] - ax, gut_pos[c, 1] - ay, gut_pos[c, 2] - az
-        nx = e1y * e2z - e1z * e2y
-        ny = e1z * e2x - e1x * e2z
-        nz = e1x * e2y - e1y * e2x
-        face_normals[f, 0], face_normals[f, 1], face_normals[f, 2] = nx, ny, nz
-        volume6 += ax * nx + ay * ny + az * nz
-    volume = volume6 / 6.0
-    if volume <= 0.0:
-        return volume, np.inf
-    pressure = kappa * (rest_volume / volume - 1.0)
-    if pressure <= 0.0:
-        return volume, pressure
-    scale = pressure / 6.0  # |N| = 2 A, and a third to each vertex
-    for f in range(faces.shape[0]):
-        fx, fy, fz = face_normals[f, 0] * scale, face_normals[f, 1] * scale, face_normals[f, 2] * scale
-        for k in range(3):
-            v = faces[f, k]
-            gut_force[v, 0] += fx
-            gut_force[v, 1] += fy
-            gut_force[v, 2] += fz
-    return volume, pressure
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
 def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt, explicit):
     """Advance free gut vertices one step; fixed ones are not touched (their velocity stays as set: 0).
 
@@ -173,12 +116,15 @@ def _vertex_cofactors(damp_jac, g, md, dt):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def gut_pressure(gut_pos, faces, rest_volume, kappa, gut_force, grad6):
-    """The gut's pressure forces (as :func:`pressure_forces`), with the volume's gradient kept for the
-    implicit step (:func:`integrate_gut`).
+def pressure_forces(gut_pos, faces, rest_volume, kappa, gut_force, grad6):
+    """Add a closed body's pressure forces to gut_force; return its volume, pressure and the
+    pressure's stiffness, keeping the volume's gradient for the implicit step (:func:`integrate_gut`).
 
-    The force on vertex i is P dV/dx_i, and dV/dx_i is a sixth of the sum of N = (b - a) x (c - a)
-    over the faces around i.
+    P = kappa (V0 / V - 1) (Eq. 4), pushing outward only: when P <= 0 (the body is larger than at
+    rest) nothing pulls the wall in. Each face pushes its three vertices by P A n / 3 (Eq. 5), which
+    sums to P dV/dx_i on vertex i: a sixth of P times the sum of N = (b - a) x (c - a) = 2 A n over
+    the faces around i. The volume comes from the same face vectors, since a . (b x c) = a . N for a
+    triangle (a, b, c).
 
     Parameters
     ----------
@@ -250,9 +196,9 @@ def integrate_gut(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt,
     pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt
         As for :func:`integrate_vertices`.
     grad6 : (G, 3) float64 [m^2]
-        6 dV/dx per vertex (:func:`gut_pressure`).
+        6 dV/dx per vertex (:func:`pressure_forces`).
     stiffness : float [Pa/m^3]
-        s (:func:`gut_pressure`).
+        s (:func:`pressure_forces`).
     implicit_dt : float [s]
         h; 0 takes the pressure explicitly.
     solved : (G, 6) float64

@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from core.geometry import icosphere, signed_volume
-from sim.soft import gut_pressure, integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
+from sim.soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
 
 R = 0.1  # m, icosphere radius
 EXACT = 1e-12  # relative: only floating-point rounding separates two exact computations
@@ -32,8 +32,7 @@ def surface_area(points: np.ndarray, faces: np.ndarray) -> float:
 
 def run_pressure(points, faces, rest_volume, kappa, force=None):
     force = np.zeros_like(points) if force is None else force
-    volume, pressure = pressure_forces(points, faces, rest_volume, kappa, force,
-                                       np.zeros((len(faces), 3)))
+    volume, pressure, _ = pressure_forces(points, faces, rest_volume, kappa, force, np.zeros_like(points))
     return volume, pressure, force
 
 
@@ -301,30 +300,36 @@ def test_explicit_euler_ignores_the_damping_jacobian(state):
     assert np.array_equal(with_jac[0], without[0]) and np.array_equal(with_jac[1], without[1])
 
 
-# ---- the implicit pressure (gut_pressure, integrate_gut) ----------------------------------------
-def run_gut_pressure(points, faces, rest_volume, kappa):
+# ---- the implicit pressure (pressure_forces' gradient and stiffness, integrate_gut) -------------
+def run_pressure_with_gradient(points, faces, rest_volume, kappa):
     force = np.zeros_like(points)
     grad6 = np.full_like(points, np.nan)  # overwritten, not added to
-    volume, pressure, stiffness = gut_pressure(points, faces, rest_volume, kappa, force, grad6)
+    volume, pressure, stiffness = pressure_forces(points, faces, rest_volume, kappa, force, grad6)
     return volume, pressure, stiffness, force, grad6
 
 
 @pytest.mark.parametrize("ratio", [1.05, 0.95])
-def test_gut_pressure_gives_the_forces_of_pressure_forces(sphere, ratio):
+def test_pressure_forces_are_eq_5_face_by_face(sphere, ratio):
+    """Against numpy, face by face: each face pushes its three vertices by P A n / 3; and the
+    pressure's stiffness is -dP/dV = kappa V0 / V^2 while it pushes, else nothing (outward only)."""
     points, faces = sphere
     rest = ratio * kernel_volume(points, faces)
-    volume, pressure, stiffness, force, _ = run_gut_pressure(points, faces, rest, 1e5)
-    ref_volume, ref_pressure, ref_force = run_pressure(points, faces, rest, 1e5)
-    assert volume == pytest.approx(ref_volume, rel=EXACT) and pressure == pytest.approx(ref_pressure, rel=1e-12)
-    np.testing.assert_allclose(force, ref_force, rtol=1e-12, atol=1e-12 * np.abs(ref_force).max(initial=1.0))
-    # -dP/dV while it pushes, else nothing (outward only)
+    volume, pressure, stiffness, force, _ = run_pressure_with_gradient(points, faces, rest, 1e5)
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    area_normal = 0.5 * np.cross(b - a, c - a)   # A n
+    expected = np.zeros_like(points)
+    if pressure > 0:
+        for k in range(3):
+            np.add.at(expected, faces[:, k], max(pressure, 0.0) * area_normal / 3.0)
+    np.testing.assert_allclose(force, expected, rtol=1e-10, atol=1e-10 * np.abs(expected).max(initial=1.0))
+    assert volume == pytest.approx(signed_volume(points, faces), rel=EXACT)
     assert stiffness == (pytest.approx(1e5 * rest / volume ** 2, rel=1e-12) if pressure > 0 else 0.0)
 
 
-def test_gut_pressure_gradient_is_the_volumes(sphere):
+def test_pressure_gradient_is_the_volumes(sphere):
     """6 dV/dx against central differences of the volume."""
     points, faces = sphere
-    _, _, _, _, grad6 = run_gut_pressure(points, faces, 1.0, 1e5)
+    _, _, _, _, grad6 = run_pressure_with_gradient(points, faces, 1.0, 1e5)
     rng = np.random.default_rng(8)
     eps = 1e-7
     for v in rng.choice(len(points), size=5, replace=False):
@@ -348,7 +353,7 @@ def pressed_sphere(sphere):
     rng = np.random.default_rng(4)
     force = np.zeros_like(points)
     grad6 = np.zeros_like(points)
-    _, _, stiffness = gut_pressure(points, faces, 1.05 * kernel_volume(points, faces), 1e6, force, grad6)
+    _, _, stiffness = pressure_forces(points, faces, 1.05 * kernel_volume(points, faces), 1e6, force, grad6)
     vel = rng.normal(scale=0.05, size=points.shape)
     u = rng.normal(size=(len(points), 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
