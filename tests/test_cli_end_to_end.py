@@ -96,9 +96,10 @@ def test_a_user_style_file_runs(tmp_path, capsys):
 
 def test_divergence_is_reported_with_time_and_group_and_nothing_is_written(tmp_path, capsys):
     out = tmp_path / "blown"
-    # a 5 ms step is far past the stiffest springs' stability limit
+    # a 5 ms step is far past the stiffest springs' stability limit with their stiffness explicit
+    # (the default implicit integrator holds it)
     code, stdout, err = run(capsys, "simulate", "--seconds", "4", "--fps", "40", "--warmup", "0",
-                            "--set", "timestep=0.005",
+                            "--set", "timestep=0.005", "--set", 'integrator="semi_implicit_euler"',
                             "--out", str(out), "--quiet")
     assert code == 3
     lines = err.strip().splitlines()
@@ -125,7 +126,8 @@ def test_divergence_prints_one_line_from_the_real_process(tmp_path):
     out = tmp_path / "blown"
     proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--seconds", "4", "--fps", "40",
                            "--warmup", "0",
-                           "--set", "timestep=0.005", "--out", str(out), "--quiet"],
+                           "--set", "timestep=0.005", "--set", 'integrator="semi_implicit_euler"',
+                           "--out", str(out), "--quiet"],
                           capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert proc.returncode == 3
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr

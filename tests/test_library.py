@@ -36,7 +36,8 @@ seconds = 4.0
 fps = 40.0
 warmup = 0.0
 [entry.grid]
-"anatomy.timestep" = [0.005]   # far past the stiffest springs' stability limit
+"anatomy.timestep" = [0.005]   # far past the stiffest springs' limit with stiffness explicit
+"anatomy.integrator" = ["semi_implicit_euler"]
 """
 
 
