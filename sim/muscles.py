@@ -96,10 +96,7 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
     """
     for e in range(ei.shape[0]):
         i, j = ei[e], ej[e]
-        dx = node_pos[j, 0] - node_pos[i, 0]
-        dy = node_pos[j, 1] - node_pos[i, 1]
-        dz = node_pos[j, 2] - node_pos[i, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz, length = element_vector(node_pos, i, j)
         if length < MIN_LENGTH:
             continue
         ux, uy, uz = dx / length, dy / length, dz / length
@@ -154,6 +151,15 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
             _add_jac(damp_jac, i - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
         if soft_j:
             _add_jac(damp_jac, j - gut_offset, bxx, bxy, bxz, byy, byz, bzz)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def element_vector(node_pos, i, j):
+    """The vector from node i to node j [m] and its length [m]: dx, dy, dz, length."""
+    dx = node_pos[j, 0] - node_pos[i, 0]
+    dy = node_pos[j, 1] - node_pos[i, 1]
+    dz = node_pos[j, 2] - node_pos[i, 2]
+    return dx, dy, dz, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -26,7 +26,7 @@ from core.rotations import rotation_angle_about
 
 from .control import CHANNEL_COUNT, BreathStyle, first_order_activation
 from .model import TorsoModel
-from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
+from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_vector
 from .recording import Recording
 from .skeleton import SkeletonStep, mujoco_functions, skeleton_step
 from .soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
@@ -315,11 +315,7 @@ def strain_exceeded(node_pos, ei, ej, rest_length):
     attachment spring, rest length 0: longer than ATTACHMENT_LIMIT), or has a non-finite length:
     :meth:`Simulator.check_finite`'s test, in the same arithmetic, for the compiled frame loop."""
     for e in range(ei.shape[0]):
-        i, j = ei[e], ej[e]
-        dx = node_pos[j, 0] - node_pos[i, 0]
-        dy = node_pos[j, 1] - node_pos[i, 1]
-        dz = node_pos[j, 2] - node_pos[i, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        length = element_vector(node_pos, ei[e], ej[e])[3]
         rest = rest_length[e]
         if rest > 0.0:
             if not abs(length / rest - 1.0) <= STRAIN_LIMIT:   # also true for NaN

@@ -74,9 +74,7 @@ def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity
     for g in range(pos.shape[0]):
         if not free[g]:
             continue
-        fx = (force[g, 0] - c * vel[g, 0]) * dt
-        fy = (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt
-        fz = (force[g, 2] - c * vel[g, 2]) * dt
+        fx, fy, fz = _impulse(force, vel, g, c, mass, gravity, dt)
         if explicit:
             pos[g, 0] += dt * vel[g, 0]
             pos[g, 1] += dt * vel[g, 1]
@@ -92,6 +90,13 @@ def integrate_vertices(pos, vel, force, damp_jac, free, mass, viscosity, gravity
         pos[g, 0] += dt * vel[g, 0]
         pos[g, 1] += dt * vel[g, 1]
         pos[g, 2] += dt * vel[g, 2]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _impulse(force, vel, g, c, mass, gravity, dt):
+    """dt times vertex g's force less its drag c v and its weight m g along -Y [N s]."""
+    return ((force[g, 0] - c * vel[g, 0]) * dt, (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt,
+            (force[g, 2] - c * vel[g, 2]) * dt)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -212,9 +217,7 @@ def integrate_gut(pos, vel, force, damp_jac, free, mass, viscosity, gravity, dt,
     for g in range(pos.shape[0]):
         if not free[g]:
             continue
-        fx = (force[g, 0] - c * vel[g, 0]) * dt
-        fy = (force[g, 1] - c * vel[g, 1] - mass * gravity) * dt
-        fz = (force[g, 2] - c * vel[g, 2]) * dt
+        fx, fy, fz = _impulse(force, vel, g, c, mass, gravity, dt)
         c00, c01, c02, c11, c12, c22, inv_det = _vertex_cofactors(damp_jac, g, mass + dt * c, dt)
         yx = (c00 * fx + c01 * fy + c02 * fz) * inv_det
         yy = (c01 * fx + c11 * fy + c12 * fz) * inv_det
