@@ -26,8 +26,9 @@ step_us_skeleton
     The parts of that step, each timed alone: the MuJoCo calls on the same model and state; then each
     numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
     state (pressure = ``pressure_forces``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
-    skeleton = the skeleton's implicit step (``sim.skeleton.skeleton_step``: MuJoCo's smooth force
-    once more, a solve with the factored matrix and a product with the mass matrix).
+    skeleton = the skeleton's implicit step that ends the step in place of ``mj_step2``
+    (``sim.skeleton.skeleton_step``: MuJoCo's smooth force, a product with the inverted implicit
+    matrix, ``mj_checkAcc`` and ``mj_integratePos``).
 step_us_python_overhead
     ``step_us_total`` minus the sum of the parts: what the step pays beyond its kernels (Python calls,
     zeroing the scratch buffers). Each part timed from Python includes its own call dispatch, which
@@ -136,11 +137,7 @@ from pipeline.config import load_anatomy, load_style  # noqa: E402
 from sim.anatomy import build_torso  # noqa: E402
 from sim.measure import SPEED_TARGET  # noqa: E402
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_forces_numpy  # noqa: E402
-from sim.simulate import (  # noqa: E402
-    MUJOCO_STEPS,  # noqa: E402
-    Simulator,
-    simulate,
-)
+from sim.simulate import MUJOCO_STEPS, Simulator, simulate  # noqa: E402
 from sim.skeleton import skeleton_step  # noqa: E402
 from sim.soft import integrate_gut, pressure_forces  # noqa: E402
 
@@ -325,8 +322,7 @@ def step_timings(model, style) -> dict[str, float]:
     d.xfrc_applied[:] = xfrc
     after_forces = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, after_forces, spec)
-    skeleton_args = (*MUJOCO_STEPS[2:], m._address, d._address, d.qfrc_smooth, d.qvel, d.qacc, d.qpos,
-                     sk.inverse, sk.stiffness_dt, sk.timestep)
+    skeleton_args = (*MUJOCO_STEPS[2:], *sim._addresses, *sim._args_skeleton[1:], sk.timestep)   # finish_step's
 
     def skeleton_steps():
         for _ in range(KERNEL_CALLS):

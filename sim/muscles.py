@@ -139,10 +139,9 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
             # light rib's tip, at full intercostal drive). A stretched element also resists sideways
             # motion, by tension / length (all of a zero-length attachment's stiffness is this); that
             # part enters the Jacobian only.
-            twice = 2.0
             if tension > 0.0:
-                side = twice * stiff_dt * tension / length
-            b += twice * extra - side
+                side = 2.0 * stiff_dt * tension / length
+            b += 2.0 * extra - side
         if b == 0.0 and side == 0.0:
             continue
         bxx, bxy, bxz = b * ux * ux + side, b * ux * uy, b * ux * uz

@@ -30,7 +30,7 @@ from core.rotations import nlerp
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
-from .simulate import MUJOCO_STEPS, SimulationDiverged
+from .simulate import MUJOCO_STEPS, SimulationDiverged, compiled_addresses
 from .soft import integrate_vertices, pressure_forces
 
 GIRDLE_MASS, UPPER_ARM_MASS, FOREARM_MASS = 1.4, 2.0, 1.6  #: kg per side (Dempster's segment tables)
@@ -444,8 +444,9 @@ def simulate_secondary(model: TorsoModel, recording: Recording, progress: bool =
             local_faces, face_start, vertex_start, volumes0, SOFT_KAPPA, np.zeros((G, 3)), scratch, free, mass,
             SOFT_DRAG_RATE * mass, TIMESTEP)
     # A frame's steps run in one compiled call when MuJoCo's C functions can be called from numba.
-    compiled = MUJOCO_STEPS is not None and getattr(mj, "_address", None) is not None
-    loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], mj._address, d._address) if compiled else ()
+    addresses = compiled_addresses(mj, d) if MUJOCO_STEPS is not None else None   # (the functions used below)
+    compiled = addresses is not None
+    loop_head = (MUJOCO_STEPS[0], MUJOCO_STEPS[1], *addresses) if compiled else ()
 
     def trunk_between(k: int) -> tuple[np.ndarray, np.ndarray]:
         """The trunk's poses at the steps from frame k toward k + 1, for frame k and the frames after

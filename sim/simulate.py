@@ -90,6 +90,18 @@ def _mujoco_step_functions(library: ctypes.CDLL | None):
 MUJOCO_STEPS = _mujoco_step_functions(_mujoco_library())
 
 
+def compiled_addresses(mj: mujoco.MjModel, data: mujoco.MjData | None = None) -> tuple[int, int] | None:
+    """The model's and data's addresses for the compiled loops that call MuJoCo's C functions, or None
+    when those loops cannot run (``MUJOCO_STEPS`` not loaded, or bindings without ``_address``); the
+    steps then run from Python, with the same arithmetic. Without ``data``, the data's address is
+    not asked for (0 in its place)."""
+    model_address = getattr(mj, "_address", None)
+    data_address = 0 if data is None else getattr(data, "_address", None)
+    if MUJOCO_STEPS is None or model_address is None or data_address is None:
+        return None
+    return model_address, data_address
+
+
 class SimulationDiverged(RuntimeError):
     """Numerical blow-up, with the simulated time and the element group or body that diverged.
 
@@ -190,6 +202,18 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
     out[1] = pressure
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
+              skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+    """Finish a step after its forces: the skeleton's implicit step, or ``mj_step2`` without it.
+    Returns False when the skeleton step found the acceleration unstable (MuJoCo then reset its data)."""
+    if skeleton:
+        return skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
+                             data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
+    step2(model_address, data_address)
+    return True
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
 def run_steps(step1, step2, model_address, data_address, first, stop,
               xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
@@ -226,12 +250,9 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
                      stiff_dt, external_force, out)
         if not np.isfinite(out[1]):
             return n, 1
-        if skeleton:
-            if not skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
-                                 data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
-                return n + 1, 2
-        else:
-            step2(model_address, data_address)
+        if not _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
+                         data_address, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+            return n + 1, 2
     return stop, 0
 
 
@@ -390,12 +411,9 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
         gut_vol[frame] = out[0]
         if not np.isfinite(out[1]):
             return frame, n, 1, True
-        if skeleton:
-            if not skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
-                                 data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
-                return frame + 1, n + 1, 2, True
-        else:
-            step2(model_address, data_address)
+        if not _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
+                         data_address, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+            return frame + 1, n + 1, 2, True
         n += 1
         frame += 1
     return frame, n, 0, False
@@ -585,10 +603,10 @@ class Simulator:
 
     @property
     def compiled(self) -> bool:
-        """Whether the steps run in compiled loops that call MuJoCo's C functions (``MUJOCO_STEPS``
-        loaded, and the bindings give the model's and data's addresses); else from Python, with the
-        same arithmetic and so the same results."""
-        return MUJOCO_STEPS is not None and getattr(self.mj, "_address", None) is not None
+        """Whether the steps run in compiled loops that call MuJoCo's C functions
+        (:func:`compiled_addresses`); else from Python, with the same arithmetic and so the same
+        results."""
+        return compiled_addresses(self.mj) is not None
 
     def _bind(self, state: TorsoState) -> None:
         """Collect the kernel's array arguments for ``state`` once: MjData hands out a new view object
@@ -606,8 +624,7 @@ class Simulator:
         # (the data's views always: the frame loop records qpos from them, with or without the step)
         self._args_skeleton = ((sk is not None, d.qfrc_smooth, d.qvel, d.qacc, d.qpos)
                                + ((sk.inverse, sk.stiffness_dt) if sk is not None else (np.zeros((0, 0)), np.zeros(0))))
-        addresses = getattr(self.mj, "_address", None), getattr(d, "_address", None)
-        self._addresses = None if MUJOCO_STEPS is None or None in addresses else addresses
+        self._addresses = compiled_addresses(self.mj, d)
         self._args_state = state
 
     def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
