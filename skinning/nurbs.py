@@ -414,10 +414,16 @@ def _tensor_apply(rows_v: np.ndarray, grid: np.ndarray, rows_u: np.ndarray) -> n
     """rows_v (A, B) . grid (F, B, C, 3) . rows_u^T (D, C) -> (F, A, D, 3), batched over frames.
 
     Two matmuls (v first, then u) cost O(F (A B C + A C D)) instead of the O(F A B C D) of the
-    Kronecker-product operator."""
+    Kronecker-product operator. The u product is one matrix product over all frames, rows and
+    coordinates, (F A 3, C) . (C, D), with the coordinate moved before C: as a batch of F A small
+    (D, C) . (C, 3) products it took twice as long (``make bench``, ``skin_fit_batched_s``); both
+    gave the same bits on the bench's fit."""
     frames, n_b, n_c, _ = grid.shape
-    along_v = np.matmul(rows_v, grid.reshape(frames, n_b, n_c * 3)).reshape(frames, -1, n_c, 3)
-    return np.matmul(rows_u, along_v)  # (D, C) @ (F, A, C, 3) -> (F, A, D, 3)
+    n_a, n_d = rows_v.shape[0], rows_u.shape[0]
+    along_v = np.matmul(rows_v, grid.reshape(frames, n_b, n_c * 3))            # (F, A, C * 3)
+    by_coordinate = along_v.reshape(frames * n_a, n_c, 3).transpose(0, 2, 1).reshape(-1, n_c)  # (F A 3, C)
+    along_u = (by_coordinate @ rows_u.T).reshape(frames, n_a, 3, n_d)
+    return np.ascontiguousarray(along_u.transpose(0, 1, 3, 2))                # (F, A, D, 3)
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,6 +15,7 @@ from geomdl import exchange
 from skinning.nurbs import (
     SurfaceFitter,
     SurfaceLayout,
+    _tensor_apply,
     basis_matrix_clamped,
     basis_matrix_periodic,
     geomdl_derivative_scale_u,
@@ -261,6 +262,17 @@ def test_batched_fit_equals_per_frame_fit(breathing):
                                np.concatenate([sampler.evaluate(c[None]) for c in batched]),
                                rtol=0, atol=BATCH_TOL)
 
+
+@pytest.mark.parametrize("frames, a, b, c, d", [(1, 16, 32, 48, 24), (7, 5, 9, 11, 4)])
+def test_tensor_apply_is_the_double_sum(frames, a, b, c, d):
+    """rows_v . grid . rows_u^T over every frame and coordinate, against einsum's plain double sum."""
+    rng = np.random.default_rng(frames)
+    rows_v, rows_u = rng.normal(size=(a, b)), rng.normal(size=(d, c))
+    grid = rng.normal(size=(frames, b, c, 3))
+    out = _tensor_apply(rows_v, grid, rows_u)
+    assert out.shape == (frames, a, d, 3) and out.flags.c_contiguous
+    expected = np.einsum("ab,fbck,dc->fadk", rows_v, grid, rows_u)
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
 
 # ---- 6. validation -------------------------------------------------------------------------------
 
