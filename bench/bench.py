@@ -18,16 +18,18 @@ real_time_factor, simulate_stage_s
     ``real_time_factor_goal`` the speed the project aims at (a 56 us step at the 1/360 s step);
     higher is faster.
 step_us_total
-    Wall time of one full coupled step (``mj_step1`` + ``Simulator.forces_and_soft_step`` +
-    ``mj_step2``), averaged over 5000 steps that start from the state reached after 1000 steps of
+    Wall time of one full coupled step (``Simulator.begin_step`` + ``Simulator.forces_and_soft_step`` +
+    ``Simulator.finish_step``), averaged over 5000 steps that start from the state reached after 1000 steps of
     the casual style, without recording frames.
 step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressure, step_us_integration,
 step_us_skeleton
-    The parts of that step, each timed alone: the MuJoCo calls on the same model and state; then each
+    The parts of that step, each timed alone: the MuJoCo calls on the same model and state
+    (``mj_step1`` and ``mj_step2``, or with the skeleton step its begin, ``sim.skeleton.skeleton_begin``:
+    ``mj_step1`` without the mass matrix); then each
     numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
     state (pressure = ``pressure_forces``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
     skeleton = the skeleton's implicit step that ends the step in place of ``mj_step2``
-    (``sim.skeleton.skeleton_step``: MuJoCo's smooth force, a product with the inverted implicit
+    (``sim.skeleton.skeleton_step``: the smooth force, a product with the inverted implicit
     matrix, ``mj_checkAcc`` and ``mj_integratePos``).
 step_us_python_overhead
     ``step_us_total`` minus the sum of the parts: what the step pays beyond its kernels (Python calls,
@@ -232,18 +234,20 @@ def step_timings(model, style) -> dict[str, float]:
         state.node_pos[:] = node_pos0
         state.node_vel[:] = node_vel0
 
-    step1, step2, forces, finish = mujoco.mj_step1, mujoco.mj_step2, sim.forces_and_soft_step, sim.finish_step
+    begin, step2, forces, finish = sim.begin_step, mujoco.mj_step2, sim.forces_and_soft_step, sim.finish_step
     steps = range(WARM_STEPS, WARM_STEPS + STEPS)
 
     def full_steps():
         for n in steps:
-            step1(m, d)
+            begin(state)
             forces(state, chan_a, chan_r, n)
             finish(state)
 
-    def mujoco_steps():   # MuJoCo's part of the step: mj_step1, and mj_step2 unless the skeleton step replaces it
+    # MuJoCo's part of the step: mj_step1 and mj_step2, or with the skeleton step the part of mj_step1
+    # it needs (its other MuJoCo calls are timed with it, below)
+    def mujoco_steps():
         for _ in steps:
-            step1(m, d)
+            begin(state)
             if sim.skeleton is None:
                 step2(m, d)
 
@@ -251,10 +255,10 @@ def step_timings(model, style) -> dict[str, float]:
     sim.check_finite(state)
     out["mujoco"] = best_of(mujoco_steps, restore) / STEPS * 1e6
 
-    # Realistic kernel inputs: the running state just after mj_step1, and each kernel's inputs as
-    # the coupled step produces them (copies, so the timings never disturb one another).
+    # Realistic kernel inputs: the running state just after the step's begin, and each kernel's inputs
+    # as the coupled step produces them (copies, so the timings never disturb one another).
     restore()
-    step1(m, d)
+    begin(state)
     n = WARM_STEPS
     a_count = model.anchor_count
     xpos, xmat, cvel = d.xpos.copy(), d.xmat.copy(), d.cvel.copy()
@@ -322,7 +326,7 @@ def step_timings(model, style) -> dict[str, float]:
     d.xfrc_applied[:] = xfrc
     after_forces = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, after_forces, spec)
-    skeleton_args = (*MUJOCO_STEPS[2:], *sim._addresses, *sim._args_skeleton[1:], sk.timestep)   # finish_step's
+    skeleton_args = sim._args_finish   # finish_step's
 
     def skeleton_steps():
         for _ in range(KERNEL_CALLS):

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import time
 
-import mujoco
 import numpy as np
 from numba import njit
 
@@ -124,7 +123,7 @@ def run_impact(model: TorsoModel, seconds: float = 3.0, fps: float = 60.0) -> di
     first_contact, peak_force = None, 0.0
     started = time.perf_counter()
     for n in range(n_total):
-        mujoco.mj_step1(sim.mj, state.data)
+        sim.begin_step(state)
         released = n * dt >= SETTLE_S
         gut_pos, gut_vel = state.node_pos[n_anchor:], state.node_vel[n_anchor:]
         if released:

@@ -1,6 +1,7 @@
 """The coupled step and the run loop.
 
-Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``); one numba kernel reads the
+Each step: MuJoCo computes the skeleton's kinematics (``mj_step1``, or with the default integrator
+the part of it that step needs, ``sim.skeleton.skeleton_begin``); one numba kernel reads the
 anchor points and velocities, computes every element force and the gut pressure, turns forces on
 anchors into force + torque about each body's centre of mass (``xfrc_applied``) and advances the
 soft vertices; the skeleton is then integrated with the same dt, by ``sim.skeleton``'s implicit step
@@ -28,7 +29,7 @@ from .control import CHANNEL_COUNT, BreathStyle, first_order_activation
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_vector
 from .recording import Recording
-from .skeleton import SkeletonStep, mujoco_functions, skeleton_step
+from .skeleton import SkeletonStep, mujoco_functions, skeleton_begin, skeleton_step
 from .soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
 
 #: An element stretched beyond this fraction of its rest length (or an attachment spring longer
@@ -74,7 +75,7 @@ def _mujoco_library() -> ctypes.CDLL | None:
 
 def _mujoco_step_functions(library: ctypes.CDLL | None):
     """``mj_step1`` and ``mj_step2`` of ``library`` as ctypes functions a numba kernel can call
-    (model and data passed as their addresses), and the skeleton step's three
+    (model and data passed as their addresses), and the skeleton step's seven
     (:func:`sim.skeleton.mujoco_functions`); None without the library. ``size_t`` stands for the
     pointers: the same width and calling convention."""
     if library is None:
@@ -203,13 +204,25 @@ def coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
-              skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+def _begin_step(step1, check_pos, check_vel, kinematics, com_pos, fwd_velocity, model_address, data_address,
+                skeleton):
+    """Begin a step: the part of ``mj_step1`` the skeleton's implicit step needs, or ``mj_step1``."""
+    if skeleton:
+        skeleton_begin(check_pos, check_vel, kinematics, com_pos, fwd_velocity, model_address, data_address)
+    else:
+        step1(model_address, data_address)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _end_step(step2, check_acc, integrate_pos, model_address, data_address, skeleton, xfrc, xipos, subtree_com,
+              body_rootid, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, qfrc_passive, qfrc_bias,
+              qfrc_applied, cdof, dof_bodyid, body_parentid, spatial, dt):
     """Finish a step after its forces: the skeleton's implicit step, or ``mj_step2`` without it.
     Returns False when the skeleton step found the acceleration unstable (MuJoCo then reset its data)."""
     if skeleton:
-        return skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
-                             data_address, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
+        return skeleton_step(check_acc, integrate_pos, model_address, data_address, xfrc, xipos, subtree_com,
+                             body_rootid, qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid,
+                             spatial, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt)
     step2(model_address, data_address)
     return True
 
@@ -220,17 +233,21 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
               anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
               ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
               faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-              stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, check_acc, integrate_pos,
-              skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt):
+              stiff_dt, external_force, out, check_pos, check_vel, kinematics, com_pos, fwd_velocity,
+              check_acc, integrate_pos, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+              qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid, spatial):
     """Steps ``first`` .. ``stop - 1``, each ``mj_step1``, :func:`coupled_step`, ``mj_step2`` (or the
-    skeleton's implicit step), in one compiled loop: no Python between them.
+    skeleton's implicit step, begun and finished by :mod:`sim.skeleton`), in one compiled loop: no
+    Python between them.
 
     ``step1`` and ``step2`` are MuJoCo's functions (``MUJOCO_STEPS``) called on the model and data
     at those addresses; the MuJoCo arrays (``xpos`` ...) are views of that data, so they hold what
     ``mj_step1`` has just computed. The arguments from ``faces`` to ``out`` are :func:`coupled_step`'s;
-    with ``skeleton`` true, :func:`sim.skeleton.skeleton_step` finishes each step instead of
-    ``step2`` (the four functions are MuJoCo's, ``qfrc_smooth``, ``qvel``, ``qacc`` and ``qpos`` views
-    of the data, ``inverse`` and ``stiffness_dt`` a :class:`sim.skeleton.SkeletonStep`'s).
+    with ``skeleton`` true, :func:`sim.skeleton.skeleton_begin` begins each step instead of ``step1``
+    and :func:`sim.skeleton.skeleton_step` finishes it instead of ``step2`` (the seven functions are
+    MuJoCo's, ``qfrc_smooth``, ``qvel``, ``qacc``, ``qpos``, ``qfrc_passive``, ``qfrc_bias``,
+    ``qfrc_applied`` and ``cdof`` views of the data, ``inverse``, ``stiffness_dt``, ``dof_bodyid``,
+    ``body_parentid`` and ``spatial`` a :class:`sim.skeleton.SkeletonStep`'s).
 
     Returns
     -------
@@ -242,7 +259,8 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
         ``reached - 1``'s acceleration unstable (and reset its data, as ``mj_step2`` does).
     """
     for n in range(first, stop):
-        step1(model_address, data_address)
+        _begin_step(step1, check_pos, check_vel, kinematics, com_pos, fwd_velocity, model_address, data_address,
+                    skeleton)
         coupled_step(xpos, xmat, cvel, subtree_com, body_rootid, xipos, xfrc,
                      anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                      ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r, n,
@@ -250,8 +268,9 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
                      stiff_dt, external_force, out)
         if not np.isfinite(out[1]):
             return n, 1
-        if not _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
-                         data_address, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+        if not _end_step(step2, check_acc, integrate_pos, model_address, data_address, skeleton, xfrc, xipos,
+                         subtree_com, body_rootid, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+                         qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid, spatial, dt):
             return n + 1, 2
     return stop, 0
 
@@ -353,8 +372,9 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
                anchor_body, anchor_local, active_anchors, node_pos, node_vel, node_force, damp_jac,
                ei, ej, rest_length, kac, kpe, damping, channel, tension_only, chan_a, chan_r,
                faces, grad6, solved, rest_volume, kappa, free, mass, viscosity, gravity, dt, explicit,
-               stiff_dt, external_force, out, fwd_actuation, fwd_acceleration, check_acc, integrate_pos,
-               skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+               stiff_dt, external_force, out, check_pos, check_vel, kinematics, com_pos, fwd_velocity,
+               check_acc, integrate_pos, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+               qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid, spatial,
                xquat, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
                thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction, gut_vol):
     """Frames ``frame`` .. ``last_frame - 1`` in one compiled loop: each frame's steps from step ``n``
@@ -389,12 +409,15 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
                                       damp_jac, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,
                                       chan_a, chan_r, faces, grad6, solved, rest_volume, kappa, free, mass,
                                       viscosity, gravity, dt, explicit, stiff_dt, external_force, out,
-                                      fwd_actuation, fwd_acceleration, check_acc, integrate_pos, skeleton,
-                                      qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt)
+                                      check_pos, check_vel, kinematics, com_pos, fwd_velocity, check_acc,
+                                      integrate_pos, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse,
+                                      stiffness_dt, qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid,
+                                      body_parentid, spatial)
             if code != 0:
                 return frame, reached + block_start, code, False
             n = target
-        step1(model_address, data_address)
+        _begin_step(step1, check_pos, check_vel, kinematics, com_pos, fwd_velocity, model_address, data_address,
+                    skeleton)
         row = n - block_start
         if not record_frame(frame, frame - rib_base, xpos, xmat, cvel, subtree_com, body_rootid, xquat, qpos,
                             anchor_body, anchor_local, node_pos, node_vel, thorax_nodes, thorax_faces,
@@ -411,8 +434,9 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
         gut_vol[frame] = out[0]
         if not np.isfinite(out[1]):
             return frame, n, 1, True
-        if not _end_step(step2, fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address,
-                         data_address, skeleton, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
+        if not _end_step(step2, check_acc, integrate_pos, model_address, data_address, skeleton, xfrc, xipos,
+                         subtree_com, body_rootid, qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt,
+                         qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid, spatial, dt):
             return frame + 1, n + 1, 2, True
         n += 1
         frame += 1
@@ -588,6 +612,19 @@ class Simulator:
             self._bind(state)
         coupled_step(*self._args_head, chan_a, chan_r, n, *self._args_tail)
 
+    def begin_step(self, state: TorsoState) -> None:
+        """The start of a step (before :meth:`forces_and_soft_step`): ``mj_step1``, or with the implicit
+        integrator the part of it the skeleton's step needs (:mod:`sim.skeleton`) in its place."""
+        if self.skeleton is None:
+            mujoco.mj_step1(self.mj, state.data)
+            return
+        if self._args_state is not state:
+            self._bind(state)
+        if self._addresses is None:
+            self.skeleton.begin(self.mj, state.data)
+        else:
+            skeleton_begin(*MUJOCO_STEPS[2:7], *self._addresses)
+
     def finish_step(self, state: TorsoState) -> None:
         """The end of a step (after :meth:`forces_and_soft_step`): ``mj_step2``, or with the implicit
         integrator the skeleton's implicit step (:mod:`sim.skeleton`) in its place."""
@@ -597,9 +634,9 @@ class Simulator:
         if self._args_state is not state:
             self._bind(state)
         if self._addresses is None:
-            self.skeleton.finish(self.mj, state.data)
+            self.skeleton.finish(self.mj, state.data, self._rootid)
         else:
-            skeleton_step(*MUJOCO_STEPS[2:], *self._addresses, *self._args_skeleton[1:], self.skeleton.timestep)
+            skeleton_step(*self._args_finish)
 
     @property
     def compiled(self) -> bool:
@@ -623,12 +660,18 @@ class Simulator:
         sk = self.skeleton
         # (the data's views always: the frame loop records qpos from them, with or without the step)
         self._args_skeleton = ((sk is not None, d.qfrc_smooth, d.qvel, d.qacc, d.qpos)
-                               + ((sk.inverse, sk.stiffness_dt) if sk is not None else (np.zeros((0, 0)), np.zeros(0))))
+                               + ((sk.inverse, sk.stiffness_dt, *sk.tree_arrays(d)) if sk is not None else
+                                  (np.zeros((0, 0)), np.zeros(0), d.qfrc_passive, d.qfrc_bias, d.qfrc_applied,
+                                   d.cdof, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 6)))))
         self._addresses = compiled_addresses(self.mj, d)
+        #: skeleton_step's arguments (finish_step's, compiled)
+        self._args_finish = None if sk is None or self._addresses is None else (
+            *MUJOCO_STEPS[7:], *self._addresses, d.xfrc_applied, d.xipos, d.subtree_com, self._rootid,
+            *sk.tree_arrays(d), *self._args_skeleton[1:7], sk.timestep)
         self._args_state = state
 
     def run_steps(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, first: int, stop: int) -> int:
-        """Steps ``first`` .. ``stop - 1`` (each ``mj_step1``, forces and soft step, :meth:`finish_step`).
+        """Steps ``first`` .. ``stop - 1`` (each :meth:`begin_step`, forces and soft step, :meth:`finish_step`).
 
         One compiled loop (:func:`run_steps`) when MuJoCo's library could be loaded and the bindings
         give the model's and data's addresses, else the same calls from Python; the arithmetic, and so
@@ -643,7 +686,7 @@ class Simulator:
             self._bind(state)
         if self._addresses is None:
             for n in range(first, stop):
-                mujoco.mj_step1(self.mj, state.data)
+                self.begin_step(state)
                 self.forces_and_soft_step(state, chan_a, chan_r, n)
                 if not math.isfinite(self._out[1]):
                     return n
@@ -672,7 +715,7 @@ class Simulator:
         pressure : float [Pa]
             The gut's pressure before the step.
         """
-        mujoco.mj_step1(self.mj, state.data)
+        self.begin_step(state)
         self.forces_and_soft_step(state, chan_a, chan_r, n)
         self.finish_step(state)
         state.time += self.model.timestep
@@ -885,7 +928,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         bar = tqdm(total=n_total, unit="step", desc=f"simulate {style.name}", leave=False, mininterval=0.5,
                    disable=None)  # None: only on a terminal, so logs and errors stay clean
     started = time.perf_counter()
-    m, d = sim.mj, state.data
+    d = state.data
     bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]  # MuJoCo resets itself when it blows up
     n = 0
 
@@ -903,7 +946,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
         nonlocal n
         # The steps between frames run in compiled spans of at most check_every steps; after each span
         # Python checks for a blow-up (an inside-out gut stops the span early; MuJoCo counts its own
-        # unstable accelerations). A frame's step is run here: its state is recorded between mj_step1
+        # unstable accelerations). A frame's step is run here: its state is recorded between begin_step
         # and the forces, as the anchors, volumes and rib angles are measured there. The kernels index
         # the signals of the current block, so steps are passed to them counted from its start.
         for frame, frame_step in enumerate([*frame_steps.tolist(), n_total]):
@@ -922,7 +965,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
                     bar.update(stop - bar.n)
             if frame == n_frames:
                 break
-            mujoco.mj_step1(m, d)
+            sim.begin_step(state)
             state.time = n * dt
             chan_a, chan_r, start = signals.rows(n)
             rib_row = frame % len(rib_quats)

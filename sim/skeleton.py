@@ -10,9 +10,9 @@ velocities:
 
     (M + dt D + dt C) qacc = f - h K_joint qvel,      qvel' = qvel + dt qacc,   qpos' = qpos (+) dt qvel'
 
-f is MuJoCo's smooth force (``qfrc_smooth``, from ``mj_fwdActuation`` and ``mj_fwdAcceleration``:
-springs, damping, gravity, Coriolis and the element forces, which already carry their part of the
-backward Euler step, a damping of h times their stiffness), D the joints' damping, h the implicit
+f is MuJoCo's smooth force (``qfrc_smooth``, as ``mj_fwdAcceleration`` sums it, below: springs,
+damping, gravity, Coriolis and the element forces, which already carry their part of the backward
+Euler step, a damping of h times their stiffness), D the joints' damping, h the implicit
 step (``implicit_dt``, normally dt) and
 
     C = sum over elements with a rigid end of J_e^T (b_e + c_e h k_e) u u^T J_e  +  h K_joint,
@@ -24,10 +24,18 @@ point and the bone each take the element with the other end held, and that split
 two masses only with the stiffness counted twice; see sim.muscles); M the mass matrix. The matrix is
 built and inverted once, in the rest pose: breathing turns a rib by a degree or two, and C only has
 to bound the stiffness, not equal it.
-A step then costs MuJoCo's smooth force, one product with the inverse, ``mj_checkAcc`` (MuJoCo's own
-blow-up check and reset, as in ``mj_step2``) and ``mj_integratePos``, which is what ``mj_step2`` would
-do after the same force with a different matrix. MuJoCo's clock (``data.time``) is not advanced;
-tidal keeps its own (``TorsoState.time``).
+Since the matrix is constant, the step does not need MuJoCo's mass matrix, and MuJoCo's step would
+build and factor it twice a step to no use: in ``mj_step1`` (``mj_fwdPosition`` makes it) and in
+``mj_fwdAcceleration`` (which solves with it for ``qacc_smooth``). So a step begins with what
+``mj_step1`` does for this model without that (:func:`skeleton_begin`: ``mj_checkPos``,
+``mj_checkVel``, ``mj_kinematics``, ``mj_comPos``, ``mj_fwdVelocity``; the model has no sensors,
+tendons, actuators or constraints, and the same fields come out to the bit, tested), and ends with
+the smooth force summed here (:func:`smooth_force`: ``qfrc_passive - qfrc_bias + qfrc_applied`` and
+the element forces of ``xfrc_applied`` carried to the joints in one pass down the tree, as
+``mj_fwdAcceleration`` would give them but without a Jacobian per body), one product with the
+inverse, ``mj_checkAcc`` (MuJoCo's own blow-up check and reset, as in ``mj_step2``) and
+``mj_integratePos``: what ``mj_step2`` would do after the same force with a different matrix.
+MuJoCo's clock (``data.time``) is not advanced; tidal keeps its own (``TorsoState.time``).
 """
 from __future__ import annotations
 
@@ -46,13 +54,14 @@ ZERO_LENGTH = 1e-9  #: m; a rest length below this is a zero-length attachment (
 
 
 def mujoco_functions(library: ctypes.CDLL):
-    """``mj_fwdActuation``, ``mj_fwdAcceleration``, ``mj_checkAcc`` (model, data) and
-    ``mj_integratePos`` (model, qpos, qvel, dt) of a loaded MuJoCo library as ctypes functions a numba
-    kernel can call, pointers passed as ``size_t``."""
+    """``mj_checkPos``, ``mj_checkVel``, ``mj_kinematics``, ``mj_comPos``, ``mj_fwdVelocity`` and
+    ``mj_checkAcc`` (model, data), and ``mj_integratePos`` (model, qpos, qvel, dt), of a loaded MuJoCo
+    library as ctypes functions a numba kernel can call, pointers passed as ``size_t``."""
     two = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t)
     integrate = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_double)
-    return (two(("mj_fwdActuation", library)), two(("mj_fwdAcceleration", library)),
-            two(("mj_checkAcc", library)), integrate(("mj_integratePos", library)))
+    return (*(two((name, library)) for name in ("mj_checkPos", "mj_checkVel", "mj_kinematics", "mj_comPos",
+                                                 "mj_fwdVelocity", "mj_checkAcc")),
+            integrate(("mj_integratePos", library)))
 
 
 class SkeletonStep:
@@ -74,6 +83,10 @@ class SkeletonStep:
     stiffness_dt : (V,) float64 [N s/m or N m s/rad]
         h times each joint velocity's spring stiffness (K_joint, diagonal).
     timestep : float [s]
+    body_parentid, dof_bodyid : (B,) and (V,) int64
+        The model's tree, for :func:`smooth_force`.
+    spatial : (B, 6) float64
+        Scratch of :func:`smooth_force`.
     """
 
     def __init__(self, model: TorsoModel, mj: mujoco.MjModel, implicit_dt: float):
@@ -99,13 +112,32 @@ class SkeletonStep:
         matrix = mass + dt * np.diag(mj.dof_damping) + dt * (stiff + np.diag(self.stiffness_dt))
         inverse = np.linalg.inv(matrix)
         self.inverse = np.ascontiguousarray(0.5 * (inverse + inverse.T))
+        self.body_parentid = mj.body_parentid.astype(np.int64)
+        self.dof_bodyid = mj.dof_bodyid.astype(np.int64)
+        self.spatial = np.zeros((mj.nbody, 6))
 
-    def finish(self, mj: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """The step's second half in place of ``mj_step2`` (after the element forces are in
-        ``xfrc_applied``), through the Python bindings; :func:`skeleton_step` is the same in a
-        compiled loop, to the bit."""
-        mujoco.mj_fwdActuation(mj, data)
-        mujoco.mj_fwdAcceleration(mj, data)
+    @staticmethod
+    def begin(mj: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """The step's first half in place of ``mj_step1``, through the Python bindings
+        (:func:`skeleton_begin` is the same in a compiled loop)."""
+        mujoco.mj_checkPos(mj, data)
+        mujoco.mj_checkVel(mj, data)
+        mujoco.mj_kinematics(mj, data)
+        mujoco.mj_comPos(mj, data)
+        mujoco.mj_fwdVelocity(mj, data)
+
+    def tree_arrays(self, data: mujoco.MjData) -> tuple:
+        """:func:`smooth_force`'s arguments after ``xfrc``, ``xipos``, ``subtree_com`` and
+        ``body_rootid``, with ``data``'s views."""
+        return (data.qfrc_passive, data.qfrc_bias, data.qfrc_applied, data.cdof, self.dof_bodyid,
+                self.body_parentid, self.spatial)
+
+    def finish(self, mj: mujoco.MjModel, data: mujoco.MjData, body_rootid: np.ndarray) -> None:
+        """The step's second half in place of ``mj_step2`` (after :meth:`begin` and the element forces
+        in ``xfrc_applied``), through the Python bindings; :func:`skeleton_step` is the same in a
+        compiled loop, to the bit. ``body_rootid`` (B,) int64 is the model's."""
+        smooth_force(data.xfrc_applied, data.xipos, data.subtree_com, body_rootid, *self.tree_arrays(data),
+                     data.qfrc_smooth)
         implicit_accel(data.qfrc_smooth, data.qvel, self.inverse, self.stiffness_dt, data.qacc)
         mujoco.mj_checkAcc(mj, data)
         advance_velocity(data.qvel, data.qacc, self.timestep)
@@ -168,19 +200,84 @@ def advance_velocity(qvel, qacc, dt):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def skeleton_step(fwd_actuation, fwd_acceleration, check_acc, integrate_pos, model_address, data_address,
+def smooth_force(xfrc, xipos, subtree_com, body_rootid, qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid,
+                 body_parentid, spatial, qfrc_smooth):
+    """MuJoCo's smooth force without actuators: qfrc_passive - qfrc_bias + qfrc_applied + J^T xfrc.
+
+    Each body's applied force and torque (``xfrc_applied``, the force at its centre of mass) becomes a
+    spatial force about its tree's centre of mass (torque + r x force, force); each body's is added to
+    its parent's, from the leaves down; a joint velocity's generalised force is its motion axis
+    (``cdof``: angular, then linear, about the same point) dotted with the spatial force of its body's
+    subtree. That is J^T f of every body at once, the virtual power of the forces, which MuJoCo's
+    ``mj_fwdAcceleration`` sums with a Jacobian per body (the same force up to rounding, tested).
+
+    Parameters
+    ----------
+    xfrc : (B, 6) float64 [N, N m]
+    xipos, subtree_com : (B, 3) float64 [m]
+    body_rootid, body_parentid : (B,) int64
+        MuJoCo numbers a body after its parent.
+    qfrc_passive, qfrc_bias, qfrc_applied : (V,) float64
+    cdof : (V, 6) float64
+    dof_bodyid : (V,) int64
+    spatial : (B, 6) float64
+        Scratch.
+    qfrc_smooth : (V,) float64
+        Written.
+    """
+    spatial[0, :] = 0.0
+    for b in range(1, xfrc.shape[0]):
+        c = body_rootid[b]
+        rx = xipos[b, 0] - subtree_com[c, 0]
+        ry = xipos[b, 1] - subtree_com[c, 1]
+        rz = xipos[b, 2] - subtree_com[c, 2]
+        fx, fy, fz = xfrc[b, 0], xfrc[b, 1], xfrc[b, 2]
+        spatial[b, 0] = xfrc[b, 3] + ry * fz - rz * fy
+        spatial[b, 1] = xfrc[b, 4] + rz * fx - rx * fz
+        spatial[b, 2] = xfrc[b, 5] + rx * fy - ry * fx
+        spatial[b, 3] = fx
+        spatial[b, 4] = fy
+        spatial[b, 5] = fz
+    for b in range(xfrc.shape[0] - 1, 0, -1):
+        parent = body_parentid[b]
+        if parent > 0:
+            for k in range(6):
+                spatial[parent, k] += spatial[b, k]
+    for d in range(qfrc_smooth.shape[0]):
+        b = dof_bodyid[d]
+        power = 0.0
+        for k in range(6):
+            power += cdof[d, k] * spatial[b, k]
+        qfrc_smooth[d] = qfrc_passive[d] - qfrc_bias[d] + qfrc_applied[d] + power
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def skeleton_begin(check_pos, check_vel, kinematics, com_pos, fwd_velocity, model_address, data_address):
+    """:meth:`SkeletonStep.begin` in a compiled loop, MuJoCo's functions (:func:`mujoco_functions`)
+    called on the model and data at those addresses."""
+    check_pos(model_address, data_address)
+    check_vel(model_address, data_address)
+    kinematics(model_address, data_address)
+    com_pos(model_address, data_address)
+    fwd_velocity(model_address, data_address)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def skeleton_step(check_acc, integrate_pos, model_address, data_address, xfrc, xipos, subtree_com, body_rootid,
+                  qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid, body_parentid, spatial,
                   qfrc_smooth, qvel, qacc, qpos, inverse, stiffness_dt, dt):
     """:meth:`SkeletonStep.finish` in a compiled loop: MuJoCo's functions (:func:`mujoco_functions`)
-    called on the model and data at those addresses, whose arrays ``qfrc_smooth``, ``qvel``, ``qacc``
-    and ``qpos`` are views; ``inverse``, ``stiffness_dt`` and ``dt`` are a :class:`SkeletonStep`'s.
+    called on the model and data at those addresses, whose arrays (``xfrc`` ... ``cdof``,
+    ``qfrc_smooth``, ``qvel``, ``qacc`` and ``qpos``) are views; ``dof_bodyid``, ``body_parentid``,
+    ``spatial``, ``inverse``, ``stiffness_dt`` and ``dt`` are a :class:`SkeletonStep`'s.
 
     Returns
     -------
     bool
         False when the acceleration was unstable (``mj_checkAcc`` then warned and reset the data).
     """
-    fwd_actuation(model_address, data_address)
-    fwd_acceleration(model_address, data_address)
+    smooth_force(xfrc, xipos, subtree_com, body_rootid, qfrc_passive, qfrc_bias, qfrc_applied, cdof, dof_bodyid,
+                 body_parentid, spatial, qfrc_smooth)
     implicit_accel(qfrc_smooth, qvel, inverse, stiffness_dt, qacc)
     ok = stable_accel(qacc)
     check_acc(model_address, data_address)

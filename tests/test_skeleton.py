@@ -13,7 +13,7 @@ from sim.control import CHANNEL_COUNT
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from sim.rigid import RigidBodySpec
 from sim.simulate import MUJOCO_STEPS, SimulationDiverged, Simulator, simulate
-from sim.skeleton import SkeletonStep, implicit_accel, skeleton_step
+from sim.skeleton import SkeletonStep, implicit_accel, skeleton_step, smooth_force
 
 
 # ---- rod inertia ---------------------------------------------------------------------------------
@@ -72,11 +72,12 @@ def test_the_default_integrator_steps_the_skeleton_implicitly(model):
 
 def test_the_skeleton_step_is_linearised_backward_euler(model):
     """qacc solves (M + dt D + dt C) qacc = f - h K_joint qvel (a dense solve of the matrix built
-    again here), f being what MuJoCo's own mj_step2 would integrate; then qvel' = qvel + dt qacc and
-    qpos' = qpos integrated with qvel'."""
+    again here), f being what MuJoCo's own mj_step2 would integrate (up to rounding: tidal sums it
+    down the tree, MuJoCo with a Jacobian per body); then qvel' = qvel + dt qacc and qpos' = qpos
+    integrated with qvel'."""
     sim, state, chan_a, chan_r = running(model)
     m, d = sim.mj, state.data
-    mujoco.mj_step1(m, d)
+    sim.begin_step(state)
     sim.forces_and_soft_step(state, chan_a, chan_r, 200)
     before = mujoco.MjData(m)
     mujoco.mj_copyData(before, m, d)
@@ -153,15 +154,62 @@ def test_compiled_and_python_skeleton_steps_agree_to_the_bit(model):
         pytest.skip("MuJoCo's library file is not beside the bindings: only the Python path runs")
     sim, state, chan_a, chan_r = running(model, steps=50)
     m, d = sim.mj, state.data
-    mujoco.mj_step1(m, d)
-    sim.forces_and_soft_step(state, chan_a, chan_r, 50)
     other = mujoco.MjData(m)
     mujoco.mj_copyData(other, m, d)
+    sim.begin_step(state)                   # compiled
+    sim.skeleton.begin(m, other)            # the bindings
+    for name in BEGIN_FIELDS:
+        assert np.array_equal(getattr(d, name), getattr(other, name)), name
+    sim.forces_and_soft_step(state, chan_a, chan_r, 50)
+    mujoco.mj_copyData(other, m, d)
     sim.finish_step(state)                  # compiled
-    sim.skeleton.finish(m, other)           # the bindings, same inputs
+    sim.skeleton.finish(m, other, sim._rootid)   # the bindings, same inputs
     for name in ("qpos", "qvel", "qacc", "qfrc_smooth"):
         assert np.array_equal(getattr(d, name), getattr(other, name)), name
     assert np.abs(d.qacc).max() > 0.0
+
+
+#: what the skeleton step's begin computes, and the step and a recorded frame read
+BEGIN_FIELDS = ("xpos", "xmat", "xquat", "xipos", "ximat", "subtree_com", "cdof", "cinert", "cvel", "cdof_dot",
+                "qfrc_passive", "qfrc_bias")
+
+
+def test_the_skeleton_steps_begin_is_mj_step1_without_the_mass_matrix(model):
+    """The begin computes every field mj_step1 does that the step reads, to the bit, in a running
+    state; only the mass matrix and its composite inertias (``crb``) are left as they were."""
+    sim, state, _, _ = running(model, steps=120)
+    m, d = sim.mj, state.data
+    reference = mujoco.MjData(m)
+    mujoco.mj_copyData(reference, m, d)
+    composite_before = d.crb.copy()
+    sim.begin_step(state)
+    mujoco.mj_step1(m, reference)
+    for name in BEGIN_FIELDS:
+        assert np.array_equal(getattr(d, name), getattr(reference, name)), name
+    assert np.abs(d.qfrc_bias).max() > 0.0 and np.abs(d.cvel).max() > 0.0
+    assert np.array_equal(d.crb, composite_before) and not np.array_equal(d.crb, reference.crb)
+
+
+def test_the_smooth_force_is_mujocos(model):
+    """smooth_force against MuJoCo's mj_fwdAcceleration on the same data, with a force and a torque
+    on every body and a generalised force of its own (qfrc_applied)."""
+    sim, state, _, _ = running(model, steps=80)
+    m, d = sim.mj, state.data
+    mujoco.mj_step1(m, d)
+    rng = np.random.default_rng(5)
+    d.xfrc_applied[1:] = rng.normal(scale=20.0, size=(m.nbody - 1, 6))
+    d.qfrc_applied[:] = rng.normal(size=m.nv)
+    mujoco.mj_fwdActuation(m, d)
+    mujoco.mj_fwdAcceleration(m, d)
+    expected = d.qfrc_smooth.copy()
+    out = np.full(m.nv, np.nan)
+    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim._rootid, *sim.skeleton.tree_arrays(d), out)
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    # and without the applied forces it is MuJoCo's passive minus bias force alone
+    d.xfrc_applied[:] = 0.0
+    d.qfrc_applied[:] = 0.0
+    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim._rootid, *sim.skeleton.tree_arrays(d), out)
+    np.testing.assert_array_equal(out, d.qfrc_passive - d.qfrc_bias)
 
 
 def test_implicit_accel_is_a_product_with_the_inverse():

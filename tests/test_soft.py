@@ -109,8 +109,12 @@ def test_pressure_follows_eq_4(sphere, ratio):
 
 
 def kernel_volume(points, faces):
-    """The volume as the simulation's kernel sums it (the pressure kernel's own arithmetic)."""
-    return mesh_volume_indexed(points, np.arange(len(points)), faces)
+    """The volume as the pressure kernel sums it, to the bit (a . (b - a) x (c - a) per face):
+    ``mesh_volume_indexed``'s a . b x c is the same volume with other roundings, so a rest volume
+    taken from it puts the ratio-1 case a rounding on either side of zero pressure, depending on the
+    last bits of the sphere's points (numpy normalises them, and those bits can differ between
+    machines: the test passed on one and failed on another)."""
+    return run_pressure(points, faces, 1.0, 0.0)[0]
 
 
 @pytest.mark.parametrize("ratio", [1.0, 0.95, 0.5])

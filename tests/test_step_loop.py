@@ -2,7 +2,6 @@
 exactly what the same calls made one by one from Python give: every recorded array, bit for bit."""
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -57,7 +56,7 @@ def test_a_frame_is_recorded_in_one_call_with_the_bits_of_the_measurements_one_b
     for frame in range(frames):
         sim.run_steps(state, chan_a, chan_r, 150 * frame, 150 * frame + 149)
         n = 150 * frame + 149
-        mujoco.mj_step1(sim.mj, d)
+        sim.begin_step(state)
         reference = state.node_pos.copy()
         sim.anchor_positions(state)
         moved, moved_vel = state.node_pos.copy(), state.node_vel.copy()
