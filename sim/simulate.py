@@ -614,16 +614,13 @@ class Simulator:
 
     def begin_step(self, state: TorsoState) -> None:
         """The start of a step (before :meth:`forces_and_soft_step`): ``mj_step1``, or with the implicit
-        integrator the part of it the skeleton's step needs (:mod:`sim.skeleton`) in its place."""
+        integrator the part of it the skeleton's step needs (:mod:`sim.skeleton`) in its place. Always
+        through the bindings: the compiled loops call the same C functions (``skeleton_begin``), and
+        from Python five binding calls cost less than one kernel call taking them as arguments."""
         if self.skeleton is None:
             mujoco.mj_step1(self.mj, state.data)
-            return
-        if self._args_state is not state:
-            self._bind(state)
-        if self._addresses is None:
-            self.skeleton.begin(self.mj, state.data)
         else:
-            skeleton_begin(*MUJOCO_STEPS[2:7], *self._addresses)
+            self.skeleton.begin(self.mj, state.data)
 
     def finish_step(self, state: TorsoState) -> None:
         """The end of a step (after :meth:`forces_and_soft_step`): ``mj_step2``, or with the implicit

@@ -13,7 +13,7 @@ from sim.control import CHANNEL_COUNT
 from sim.muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from sim.rigid import RigidBodySpec
 from sim.simulate import MUJOCO_STEPS, SimulationDiverged, Simulator, simulate
-from sim.skeleton import SkeletonStep, implicit_accel, skeleton_step, smooth_force
+from sim.skeleton import SkeletonStep, implicit_accel, skeleton_begin, skeleton_step, smooth_force
 
 
 # ---- rod inertia ---------------------------------------------------------------------------------
@@ -156,8 +156,8 @@ def test_compiled_and_python_skeleton_steps_agree_to_the_bit(model):
     m, d = sim.mj, state.data
     other = mujoco.MjData(m)
     mujoco.mj_copyData(other, m, d)
-    sim.begin_step(state)                   # compiled
-    sim.skeleton.begin(m, other)            # the bindings
+    skeleton_begin(*MUJOCO_STEPS[2:7], m._address, d._address)   # compiled, as in the loops
+    sim.skeleton.begin(m, other)                                   # the bindings
     for name in BEGIN_FIELDS:
         assert np.array_equal(getattr(d, name), getattr(other, name)), name
     sim.forces_and_soft_step(state, chan_a, chan_r, 50)
