@@ -9,7 +9,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from core.kernel_cache import drop_stale_kernels
+
 from .model import SkinnedMesh
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 
 def skinning_matrices(world: np.ndarray, bind_world: np.ndarray) -> np.ndarray:

@@ -13,6 +13,9 @@ import numpy as np
 from numba import njit
 
 from core.geometry import vertex_normals
+from core.kernel_cache import drop_stale_kernels
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 VIEW_SIZE = (200, 280)     #: (width, height) pixels of one view
 LIGHT = np.array([0.35, 0.55, 0.75])   #: towards the light (upper front-left), normalised below

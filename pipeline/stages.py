@@ -9,17 +9,14 @@ of tasks.
 A task's key is a SHA-256 of its stage's config section, the bytes of its input files and the
 source of every tidal module its step imports — found by reading the import statements of the
 step's module and, recursively, of every tidal module it reaches (including imports inside
-functions), so no list kept by hand can miss one. The output folder's ``manifest.json`` records,
+functions; ``core.sources``), so no list kept by hand can miss one. The output folder's ``manifest.json`` records,
 per stage, the key it last ran with and a hash of every file it wrote; a stage whose key is
 unchanged and whose outputs are all present and unaltered is skipped.
 """
 from __future__ import annotations
 
-import ast
-import functools
 import hashlib
 import importlib
-import importlib.util
 import json
 import os
 from dataclasses import dataclass, field
@@ -27,10 +24,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from core.errors import InputError
+from core.sources import closure, closure_digest
 from exporters import EXPORT_MANIFEST_FILE, VAT_FILES, ExportOptions, export_files
-
-#: top-level packages of tidal: imports of anything else (numpy, MuJoCo, ...) are not followed
-TIDAL_PACKAGES = ("core", "sim", "skinning", "exporters", "characters", "pipeline", "configs")
 
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = "tidal.manifest/1"
@@ -296,113 +291,15 @@ def file_digest(path: str | Path) -> str:
     return _DIGESTS[key]
 
 
-@functools.lru_cache(maxsize=None)
-def _package_folder(top: str) -> Path | None:
-    """The folder of a top-level tidal package, found without importing it."""
-    try:
-        spec = importlib.util.find_spec(top)   # a top-level name: searched for, not imported
-    except (ImportError, ValueError):
-        return None
-    if spec is None or not spec.origin or not spec.origin.endswith("__init__.py"):
-        return None
-    return Path(spec.origin).parent
-
-
-def _module_file(name: str) -> Path | None:
-    """The source file of a tidal module or package (its ``__init__.py``), or None if there is none.
-
-    Found in the package folders, so nothing is imported: a cached rerun's keys cost no imports.
-    """
-    parts = name.split(".")
-    if parts[0] not in TIDAL_PACKAGES or not all(p.isidentifier() for p in parts):
-        return None
-    folder = _package_folder(parts[0])
-    if folder is None:
-        return None
-    base = folder.joinpath(*parts[1:])
-    if len(parts) == 1 or (base / "__init__.py").is_file():
-        init = base / "__init__.py"
-        return init if init.is_file() else None
-    module = base.with_name(base.name + ".py")
-    return module if module.is_file() else None
-
-
-def _runtime_nodes(tree: ast.AST) -> Iterable[ast.AST]:
-    """Every statement of ``tree``, at any depth, except the bodies of ``if TYPE_CHECKING:`` (imports
-    for type hints only). Imports are statements, so expressions are never walked (they are most of
-    a module's nodes)."""
-    pending = [tree]
-    while pending:
-        node = pending.pop()
-        yield node
-        for name in _STATEMENT_FIELDS:
-            for child in getattr(node, name, ()):
-                if isinstance(child, ast.If) and isinstance(child.test, ast.Name) and child.test.id == "TYPE_CHECKING":
-                    pending.extend(child.orelse)
-                    continue
-                pending.append(child)
-
-
-#: the fields of a node that hold statements (or, for handlers and match cases, nodes that do)
-_STATEMENT_FIELDS = ("body", "orelse", "finalbody", "handlers", "cases")
-
-
-@functools.lru_cache(maxsize=None)
-def _imported_names(path: Path, module: str) -> frozenset[str]:
-    """Modules named by every import statement of the file (top level and inside functions).
-
-    Parsed once per process and module: the stages' closures share most of their modules."""
-    is_package = path.name == "__init__.py"
-    package = module if is_package else module.rpartition(".")[0]
-    names: set[str] = set()
-    for node in _runtime_nodes(ast.parse(path.read_bytes(), filename=str(path))):
-        if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base_parts = package.split(".")
-                base_parts = base_parts[:len(base_parts) - (node.level - 1)]
-                base = ".".join(base_parts + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
-            names.add(base)
-            # ``from package import submodule`` imports the submodule too
-            names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
-    return frozenset(n for n in names if n.split(".")[0] in TIDAL_PACKAGES)
-
-
-@functools.lru_cache(maxsize=None)
-def _closure(module: str) -> tuple[tuple[str, Path], ...]:
-    """Every tidal module ``module`` imports, directly or not, with itself and its packages."""
-    seen: dict[str, Path] = {}
-    pending = [module]
-    while pending:
-        name = pending.pop()
-        parts = name.split(".")
-        for depth in range(1, len(parts) + 1):   # importing a.b.c runs a/__init__ and a/b/__init__
-            candidate = ".".join(parts[:depth])
-            if candidate in seen:
-                continue
-            path = _module_file(candidate)
-            if path is None:
-                continue
-            seen[candidate] = path
-            pending.extend(_imported_names(path, candidate))
-    return tuple(sorted(seen.items()))
-
-
 def code_modules(stage: Stage) -> list[str]:
-    """Names of the tidal modules a stage's key covers (its step and all it imports)."""
-    return [name for name, _ in _closure(stage.module)]
+    """Names of the tidal modules a stage's key covers (its step and all it imports:
+    ``core.sources.closure``)."""
+    return [name for name, _ in closure(stage.module)]
 
 
 def code_version(stage: Stage) -> str:
     """SHA-256 over the sources of :func:`code_modules` (names and bytes): any edit changes it."""
-    digest = hashlib.sha256()
-    for name, path in _closure(stage.module):
-        digest.update(f"{name}\0".encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
+    return closure_digest(stage.module)
 
 
 def stage_key(stage: Stage, config: Mapping[str, Any], inputs: Mapping[str, str | Path]) -> str:

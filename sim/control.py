@@ -16,6 +16,9 @@ from numba import njit
 
 from core import validate as v
 from core.errors import InputError
+from core.kernel_cache import drop_stale_kernels
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 CHANNEL_DIAPHRAGM = 0
 CHANNEL_OUTER_INTERCOSTAL = 1

@@ -13,6 +13,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from core.kernel_cache import drop_stale_kernels
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
+
 MIN_LENGTH = 1e-9  #: m; below this an element has no direction and exerts no force
 
 

@@ -12,9 +12,13 @@ import time
 import numpy as np
 from numba import njit
 
+from core.kernel_cache import drop_stale_kernels
+
 from .control import CHANNEL_COUNT
 from .model import TorsoModel
 from .simulate import Simulator
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 SCENARIOS = ("impact",)
 

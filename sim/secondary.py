@@ -24,6 +24,7 @@ from numba import njit
 from core.errors import InputError
 from core.geometry import icosphere
 from core.geometry import signed_volume as _volume
+from core.kernel_cache import drop_stale_kernels
 from core.npz import JSON_OBJECT, check_members, floats, names, read_npz, triangles, write_npz
 from core.rotations import nlerp
 
@@ -32,6 +33,8 @@ from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces
 from .recording import Recording
 from .simulate import MUJOCO_STEPS, SimulationDiverged, compiled_addresses
 from .soft import integrate_vertices, pressure_forces
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 GIRDLE_MASS, UPPER_ARM_MASS, FOREARM_MASS = 1.4, 2.0, 1.6  #: kg per side (Dempster's segment tables)
 SOFT_MASS = {"pectoral": 0.4, "shoulder": 0.6}  #: kg per body

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from core.kernel_cache import drop_stale_kernels
 from core.rotations import rotation_angle_about
 
 from .control import CHANNEL_COUNT, BreathStyle, first_order_activation
@@ -31,6 +32,8 @@ from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces,
 from .recording import Recording
 from .skeleton import SkeletonStep, mujoco_functions, skeleton_begin, skeleton_step
 from .soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 #: An element stretched beyond this fraction of its rest length (or an attachment spring longer
 #: than ATTACHMENT_LIMIT) means the simulation has blown up; no breathing motion comes near it.

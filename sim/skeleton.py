@@ -45,7 +45,11 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from core.kernel_cache import drop_stale_kernels
+
 from .model import TorsoModel
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 #: MuJoCo joint type -> number of velocity degrees of freedom (free, ball, slide, hinge)
 _JOINT_DOFS = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3,

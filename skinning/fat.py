@@ -18,7 +18,10 @@ from numba import njit
 
 from core import validate as val
 from core.errors import InputError
+from core.kernel_cache import drop_stale_kernels
 from core.limits import MAX_FAT_REGIONS
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 MODES = ("mm", "percent")
 MAX_THICKNESS_MM = 100.0
