@@ -103,7 +103,8 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
         dx, dy, dz, length = element_vector(node_pos, i, j)
         if length < MIN_LENGTH:
             continue
-        ux, uy, uz = dx / length, dy / length, dz / length
+        inv_length = 1.0 / length   # one division, not four: the kernel's share of its time
+        ux, uy, uz = dx * inv_length, dy * inv_length, dz * inv_length
         ldot = (ux * (node_vel[j, 0] - node_vel[i, 0]) + uy * (node_vel[j, 1] - node_vel[i, 1])
                 + uz * (node_vel[j, 2] - node_vel[i, 2]))
         l0 = rest_length[e]
@@ -144,7 +145,7 @@ def element_forces(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, c
             # motion, by tension / length (all of a zero-length attachment's stiffness is this); that
             # part enters the Jacobian only.
             if tension > 0.0:
-                side = 2.0 * stiff_dt * tension / length
+                side = 2.0 * stiff_dt * tension * inv_length
             b += 2.0 * extra - side
         if b == 0.0 and side == 0.0:
             continue
@@ -194,18 +195,29 @@ def anchor_forces_to_bodies(node_pos, node_force, anchor_body, xipos, xfrc, coun
         Anchors that carry forces.
     """
     xfrc[:, :] = 0.0
+    if count == 0:
+        return
+    # A body's sums stay in registers while consecutive anchors share it (most runs are short, so a
+    # sum kept in memory was a chain of store-to-load round trips); the additions and their order are
+    # the same as adding into xfrc anchor by anchor, so are the bits.
+    b = anchor_body[0]
+    s0, s1, s2, s3, s4, s5 = xfrc[b, 0], xfrc[b, 1], xfrc[b, 2], xfrc[b, 3], xfrc[b, 4], xfrc[b, 5]
     for p in range(count):
-        b = anchor_body[p]
+        if anchor_body[p] != b:
+            xfrc[b, 0], xfrc[b, 1], xfrc[b, 2], xfrc[b, 3], xfrc[b, 4], xfrc[b, 5] = s0, s1, s2, s3, s4, s5
+            b = anchor_body[p]
+            s0, s1, s2, s3, s4, s5 = xfrc[b, 0], xfrc[b, 1], xfrc[b, 2], xfrc[b, 3], xfrc[b, 4], xfrc[b, 5]
         fx, fy, fz = node_force[p, 0], node_force[p, 1], node_force[p, 2]
         rx = node_pos[p, 0] - xipos[b, 0]
         ry = node_pos[p, 1] - xipos[b, 1]
         rz = node_pos[p, 2] - xipos[b, 2]
-        xfrc[b, 0] += fx
-        xfrc[b, 1] += fy
-        xfrc[b, 2] += fz
-        xfrc[b, 3] += ry * fz - rz * fy
-        xfrc[b, 4] += rz * fx - rx * fz
-        xfrc[b, 5] += rx * fy - ry * fx
+        s0 += fx
+        s1 += fy
+        s2 += fz
+        s3 += ry * fz - rz * fy
+        s4 += rz * fx - rx * fz
+        s5 += rx * fy - ry * fx
+    xfrc[b, 0], xfrc[b, 1], xfrc[b, 2], xfrc[b, 3], xfrc[b, 4], xfrc[b, 5] = s0, s1, s2, s3, s4, s5
 
 
 def element_forces_numpy(node_pos, node_vel, ei, ej, rest_length, kac, kpe, damping, channel, tension_only,

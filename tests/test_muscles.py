@@ -386,6 +386,23 @@ def test_wrench_is_force_sum_and_torque_about_the_com(model, mj):
     assert not xfrc[0].any()  # no anchor on the world; the gut's forces never reach a body
 
 
+def test_wrench_adds_anchor_by_anchor_in_order_to_the_bit(model, mj):
+    """The kernel keeps a body's sums in registers over a run of its anchors: the same additions in
+    the same order as adding each anchor's force and torque into the body's row in turn."""
+    d = random_state(mj, 4)
+    pos, _ = kinematics(model, mj, d)
+    force = np.random.default_rng(10).normal(size=pos.shape)
+    count = model.active_anchor_count
+    expected = np.zeros((mj.nbody, 6))
+    for p in range(count):
+        b = model.anchor_body[p]
+        (fx, fy, fz), (rx, ry, rz) = force[p], pos[p] - d.xipos[b]
+        for k, value in enumerate((fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)):
+            expected[b, k] += value
+    assert np.array_equal(wrenches(model, mj, d, pos, force, count), expected)
+    assert len(np.flatnonzero(np.diff(model.anchor_body[:count]))) > 100   # many short runs, interleaved
+
+
 def test_wrench_ignores_anchors_beyond_count(model, mj):
     d = random_state(mj, 7)
     pos, _ = kinematics(model, mj, d)
