@@ -245,7 +245,8 @@ def run_steps(step1, step2, model_address, data_address, first, stop,
 
     ``step1`` and ``step2`` are MuJoCo's functions (``MUJOCO_STEPS``) called on the model and data
     at those addresses; the MuJoCo arrays (``xpos`` ...) are views of that data, so they hold what
-    ``mj_step1`` has just computed. The arguments from ``faces`` to ``out`` are :func:`coupled_step`'s;
+    the step's begin has just computed. The arguments from ``faces`` to ``out`` are
+    :func:`coupled_step`'s;
     with ``skeleton`` true, :func:`sim.skeleton.skeleton_begin` begins each step instead of ``step1``
     and :func:`sim.skeleton.skeleton_step` finishes it instead of ``step2`` (the seven functions are
     MuJoCo's, ``qfrc_smooth``, ``qvel``, ``qacc``, ``qpos``, ``qfrc_passive``, ``qfrc_bias``,
@@ -283,7 +284,8 @@ def record_frame(frame, rib_row, xpos, xmat, cvel, subtree_com, body_rootid, xqu
                  anchor_local, node_pos, node_vel, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
                  chan_a, chan_r, thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation,
                  contraction):
-    """A recorded frame's measurements, between its ``mj_step1`` and its forces, in one compiled call.
+    """A recorded frame's measurements, between the step's begin (:meth:`Simulator.begin_step`) and its
+    forces, in one compiled call.
 
     Moves every anchor (``anchor_kinematics``), then writes row ``frame`` of each recording array:
     the thorax, gut and landmark points (float32 where the recording keeps float32), the lung volume
@@ -381,7 +383,7 @@ def run_frames(step1, step2, model_address, data_address, frame_steps, frame, la
                xquat, thorax_nodes, thorax_faces, landmark_nodes, rib_quat_index,
                thorax, gut, lung, rib_quats, body_pos, body_quat, marks, activation, contraction, gut_vol):
     """Frames ``frame`` .. ``last_frame - 1`` in one compiled loop: each frame's steps from step ``n``
-    (:func:`run_steps`), then its own step, recorded between its ``mj_step1`` and its forces
+    (:func:`run_steps`), then its own step, recorded between its begin and its forces
     (:func:`record_frame`, into row ``frame - rib_base`` of ``rib_quats``), its gut volume kept in
     ``gut_vol``.
 
@@ -600,7 +602,7 @@ class Simulator:
                           self.model.anchor_local, state.node_pos, state.node_vel, self.model.anchor_count)
 
     def forces_and_soft_step(self, state: TorsoState, chan_a: np.ndarray, chan_r: np.ndarray, n: int) -> None:
-        """The middle of a step (after ``mj_step1``): all forces, ``xfrc_applied``, the soft step.
+        """The middle of a step (after :meth:`begin_step`): all forces, ``xfrc_applied``, the soft step.
 
         Parameters
         ----------
