@@ -18,16 +18,16 @@ real_time_factor, simulate_stage_s
     ``real_time_factor_goal`` the speed the project aims at (a 56 us step at the 1/360 s step);
     higher is faster.
 step_us_total
-    Wall time of one full coupled step (``Simulator.begin_step`` + ``Simulator.forces_and_soft_step`` +
-    ``Simulator.finish_step``), averaged over 5000 steps that start from the state reached after 1000 steps of
-    the casual style, without recording frames.
+    Wall time of one full coupled step (``Simulator.begin_step`` + ``Simulator.forces_and_soft_step``
+    + ``Simulator.finish_step``), averaged over 5000 steps that start from the state reached after
+    1000 steps of the casual style, without recording frames.
 step_us_mujoco, step_us_anchor_kinematics, step_us_muscle_forces, step_us_pressure, step_us_integration,
 step_us_skeleton
     The parts of that step, each timed alone: the MuJoCo calls on the same model and state
-    (``mj_step1`` and ``mj_step2``, or with the skeleton step its begin, ``sim.skeleton.skeleton_begin``:
-    ``mj_step1`` without the mass matrix); then each
-    numba kernel of ``coupled_step`` called from Python in a loop on arrays taken from the running
-    state (pressure = ``pressure_forces``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
+    (``mj_step1`` and ``mj_step2``, or with the skeleton step its begin,
+    ``sim.skeleton.skeleton_begin``: ``mj_step1`` without the mass matrix); then each numba kernel
+    of ``coupled_step`` called from Python in a loop on arrays taken from the running state
+    (pressure = ``pressure_forces``, integration = ``integrate_gut`` + ``anchor_forces_to_bodies``);
     skeleton = the skeleton's implicit step that ends the step in place of ``mj_step2``
     (``sim.skeleton.skeleton_step``: the smooth force, a product with the inverted implicit
     matrix, ``mj_checkAcc`` and ``mj_integratePos``).

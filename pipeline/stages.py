@@ -9,9 +9,9 @@ of tasks.
 A task's key is a SHA-256 of its stage's config section, the bytes of its input files and the
 source of every tidal module its step imports — found by reading the import statements of the
 step's module and, recursively, of every tidal module it reaches (including imports inside
-functions; ``core.sources``), so no list kept by hand can miss one. The output folder's ``manifest.json`` records,
-per stage, the key it last ran with and a hash of every file it wrote; a stage whose key is
-unchanged and whose outputs are all present and unaltered is skipped.
+functions; ``core.sources``), so no list kept by hand can miss one. The output folder's
+``manifest.json`` records, per stage, the key it last ran with and a hash of every file it wrote; a
+stage whose key is unchanged and whose outputs are all present and unaltered is skipped.
 """
 from __future__ import annotations
 

@@ -636,7 +636,7 @@ class Simulator:
         if self._args_state is not state:
             self._bind(state)
         if self._addresses is None:
-            self.skeleton.finish(self.mj, state.data, self._rootid)
+            self.skeleton.finish(self.mj, state.data)
         else:
             skeleton_step(*self._args_finish)
 
@@ -668,7 +668,7 @@ class Simulator:
         self._addresses = compiled_addresses(self.mj, d)
         #: skeleton_step's arguments (finish_step's, compiled)
         self._args_finish = None if sk is None or self._addresses is None else (
-            *MUJOCO_STEPS[7:], *self._addresses, d.xfrc_applied, d.xipos, d.subtree_com, self._rootid,
+            *MUJOCO_STEPS[7:], *self._addresses, d.xfrc_applied, d.xipos, d.subtree_com, sk.body_rootid,
             *sk.tree_arrays(d), *self._args_skeleton[1:7], sk.timestep)
         self._args_state = state
 

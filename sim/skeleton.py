@@ -87,7 +87,7 @@ class SkeletonStep:
     stiffness_dt : (V,) float64 [N s/m or N m s/rad]
         h times each joint velocity's spring stiffness (K_joint, diagonal).
     timestep : float [s]
-    body_parentid, dof_bodyid : (B,) and (V,) int64
+    body_rootid, body_parentid, dof_bodyid : (B,), (B,) and (V,) int64
         The model's tree, for :func:`smooth_force`.
     spatial : (B, 6) float64
         Scratch of :func:`smooth_force`.
@@ -116,6 +116,7 @@ class SkeletonStep:
         matrix = mass + dt * np.diag(mj.dof_damping) + dt * (stiff + np.diag(self.stiffness_dt))
         inverse = np.linalg.inv(matrix)
         self.inverse = np.ascontiguousarray(0.5 * (inverse + inverse.T))
+        self.body_rootid = mj.body_rootid.astype(np.int64)
         self.body_parentid = mj.body_parentid.astype(np.int64)
         self.dof_bodyid = mj.dof_bodyid.astype(np.int64)
         self.spatial = np.zeros((mj.nbody, 6))
@@ -136,11 +137,11 @@ class SkeletonStep:
         return (data.qfrc_passive, data.qfrc_bias, data.qfrc_applied, data.cdof, self.dof_bodyid,
                 self.body_parentid, self.spatial)
 
-    def finish(self, mj: mujoco.MjModel, data: mujoco.MjData, body_rootid: np.ndarray) -> None:
+    def finish(self, mj: mujoco.MjModel, data: mujoco.MjData) -> None:
         """The step's second half in place of ``mj_step2`` (after :meth:`begin` and the element forces
         in ``xfrc_applied``), through the Python bindings; :func:`skeleton_step` is the same in a
-        compiled loop, to the bit. ``body_rootid`` (B,) int64 is the model's."""
-        smooth_force(data.xfrc_applied, data.xipos, data.subtree_com, body_rootid, *self.tree_arrays(data),
+        compiled loop, to the bit."""
+        smooth_force(data.xfrc_applied, data.xipos, data.subtree_com, self.body_rootid, *self.tree_arrays(data),
                      data.qfrc_smooth)
         implicit_accel(data.qfrc_smooth, data.qvel, self.inverse, self.stiffness_dt, data.qacc)
         mujoco.mj_checkAcc(mj, data)

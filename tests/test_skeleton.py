@@ -163,7 +163,7 @@ def test_compiled_and_python_skeleton_steps_agree_to_the_bit(model):
     sim.forces_and_soft_step(state, chan_a, chan_r, 50)
     mujoco.mj_copyData(other, m, d)
     sim.finish_step(state)                  # compiled
-    sim.skeleton.finish(m, other, sim._rootid)   # the bindings, same inputs
+    sim.skeleton.finish(m, other)           # the bindings, same inputs
     for name in ("qpos", "qvel", "qacc", "qfrc_smooth"):
         assert np.array_equal(getattr(d, name), getattr(other, name)), name
     assert np.abs(d.qacc).max() > 0.0
@@ -203,12 +203,12 @@ def test_the_smooth_force_is_mujocos(model):
     mujoco.mj_fwdAcceleration(m, d)
     expected = d.qfrc_smooth.copy()
     out = np.full(m.nv, np.nan)
-    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim._rootid, *sim.skeleton.tree_arrays(d), out)
+    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim.skeleton.body_rootid, *sim.skeleton.tree_arrays(d), out)
     np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
     # and without the applied forces it is MuJoCo's passive minus bias force alone
     d.xfrc_applied[:] = 0.0
     d.qfrc_applied[:] = 0.0
-    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim._rootid, *sim.skeleton.tree_arrays(d), out)
+    smooth_force(d.xfrc_applied, d.xipos, d.subtree_com, sim.skeleton.body_rootid, *sim.skeleton.tree_arrays(d), out)
     np.testing.assert_array_equal(out, d.qfrc_passive - d.qfrc_bias)
 
 
