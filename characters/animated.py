@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tidal.skinning.basis import reconstruct
+
 from .model import Character, chain_transforms
 
 
@@ -81,5 +83,5 @@ class AnimatedCharacter:
         out = np.zeros((self.frame_count, count, 3))
         for b in self.breath:
             if b.mesh == mesh:
-                out[:, b.vertices] += np.einsum("fk,knc->fnc", self.weights, b.offsets)
+                out[:, b.vertices] += reconstruct(b.offsets, self.weights)
         return out

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tidal.core.errors import InputError
-from tidal.skinning.basis import shape_normal_offsets
+from tidal.skinning.basis import reconstruct, shape_normal_offsets
 from tidal.skinning.offsets import to_tangent_space
 
 from .animated import MeshBreath
@@ -176,8 +176,8 @@ def clip_on_mesh(character: Character, breath: CharacterBreath, clip, mesh: int)
     normal_basis = np.zeros_like(basis)
     normal_basis[:, b.vertices] = b.normal_offsets
     weights = np.asarray(clip.weights, dtype=np.float64)
-    offsets = np.einsum("fk,kvc->fvc", weights, basis)
-    normal_offsets = np.einsum("fk,kvc->fvc", weights, normal_basis)
+    offsets = reconstruct(basis, weights)   # a matrix product (BLAS): a shot has hundreds of shapes
+    normal_offsets = reconstruct(normal_basis, weights)
     # the texture's frames are the mesh's own (its normals, as an engine has them): the bind-space
     # offsets are only re-expressed in them, exactly
     frames = tangent_frames_around(source.points, source.normals, breath.frame)

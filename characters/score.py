@@ -245,6 +245,20 @@ def _deepened(breath: ScoreBreath, depth: float) -> ScoreBreath:
                           "rectus_r": deeper(breath.rectus_r) if breath.rectus_drive > 0 else breath.rectus_r})
 
 
+def _check_depth(breath: ScoreBreath, key: Event) -> None:
+    """Refuse keys whose depth would drive the torso past the contraction ratios it was checked
+    for (:data:`MIN_RATIO`): one line naming the event, its time and the deepest depth allowed there."""
+    deficits = [1.0 - breath.diaphragm_r, breath.intercostal_r_amplitude / max(breath.intercostal_r_mean - MIN_RATIO,
+                                                                               1e-12) * (1.0 - MIN_RATIO)]
+    if breath.rectus_drive > 0:
+        deficits.append(1.0 - breath.rectus_r)
+    deepest = (1.0 - MIN_RATIO) / max(max(deficits), 1e-12)
+    if key.depth > deepest + 1e-9:
+        raise InputError(f"events keys at {key.time_s:g} s depth", f"keep the torso within the range it was checked "
+                                                                  f"for: at most {deepest:.2f} at {breath.start_s:.1f} s "
+                                                                  f"(contraction ratios >= {MIN_RATIO:g})", key.depth)
+
+
 def _timed(breath: ScoreBreath, inhale_s: float, exhale_s: float, kind: str) -> ScoreBreath:
     duration = inhale_s + exhale_s
     return ScoreBreath(**{**breath.to_mapping(), "duration_s": duration, "inhale_fraction": inhale_s / duration,
@@ -256,13 +270,25 @@ def activity_breath(demand: float, presets: Sequence[tuple[BreathStyle, float]],
     levels around it (clamped at the ends). ``presets``: (style, level), levels increasing."""
     levels = [level for _, level in presets]
     if demand <= levels[0]:
-        return ScoreBreath.of_style(presets[0][0], start_s)
-    if demand >= levels[-1]:
-        return ScoreBreath.of_style(presets[-1][0], start_s)
-    k = int(np.searchsorted(levels, demand, side="right")) - 1
-    w = (demand - levels[k]) / (levels[k + 1] - levels[k])
-    return blend_breaths(ScoreBreath.of_style(presets[k][0], start_s),
-                         ScoreBreath.of_style(presets[k + 1][0], start_s), w)
+        breath = ScoreBreath.of_style(presets[0][0], start_s)
+    elif demand >= levels[-1]:
+        breath = ScoreBreath.of_style(presets[-1][0], start_s)
+    else:
+        k = int(np.searchsorted(levels, demand, side="right")) - 1
+        w = (demand - levels[k]) / (levels[k + 1] - levels[k])
+        breath = blend_breaths(ScoreBreath.of_style(presets[k][0], start_s),
+                               ScoreBreath.of_style(presets[k + 1][0], start_s), w)
+    return ScoreBreath(**{**breath.to_mapping(), "demand": float(demand)})
+
+
+def motion_activity(motion, roles, fps: float) -> np.ndarray:
+    """(T,) float64: the exertion level of ``motion`` at ``fps``
+    (:func:`~tidal.characters.schedule.activity`), its hands and feet those ``roles`` (a
+    ``characters.skeletons.SkeletonMap``) name."""
+    from .schedule import activity
+
+    limbs = tuple(int(j) for j in (roles.hand_l, roles.hand_r, roles.foot_l, roles.foot_r) if j is not None)
+    return activity(motion, fps, limbs=limbs)
 
 
 def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathStyle, float]],
@@ -327,7 +353,8 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
             (x0, d0), (x1, d1) = SPEECH_DEPTH_POINTS
             depth = float(np.interp(phrase, [x0, x1], [d0, d1]))
             exhale = max(exhale_end - (t + inhale), SPEECH_MIN_INHALE_S)
-            breath = _timed(_deepened(ScoreBreath(**{**calm.to_mapping(), "start_s": t}), depth), inhale, exhale,
+            breath = _timed(_deepened(ScoreBreath(**{**calm.to_mapping(), "start_s": t, "demand": demand_at(t)}),
+                                      depth), inhale, exhale,
                             "speech")
             breaths.append(breath)
             t = breath.end_s
@@ -338,6 +365,7 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
                 if key.rate_bpm is not None:
                     breath = ScoreBreath(**{**breath.to_mapping(), "duration_s": 60.0 / key.rate_bpm})
                 if key.depth is not None:
+                    _check_depth(breath, key)
                     breath = _deepened(breath, key.depth)
         if pending and pending[0].time_s <= t + 1e-9:
             event = pending.pop(0)

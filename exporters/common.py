@@ -13,7 +13,7 @@ import numpy as np
 
 from tidal.core import validate as val
 from tidal.core.errors import InputError
-from tidal.skinning.basis import shape_normal_offsets
+from tidal.skinning.basis import reconstruct, shape_normal_offsets
 from tidal.skinning.clip import BreathClip
 
 #: [m] Slack on the clip's stated basis error when checking it against its arrays: the bound is
@@ -128,7 +128,7 @@ def check_clip(clip: Any) -> CheckedClip:
         _check_library_ranges(meta["clips"], frames)
     # The stated bound goes into every export and is what a user trusts the blend shapes to; a clip
     # whose basis does not meet it is inconsistent, however well its shapes match.
-    residual = offsets - np.einsum("fk,kvc->fvc", checked.weights, basis)
+    residual = offsets - reconstruct(basis, checked.weights)
     achieved = float(np.sqrt(np.max(np.sum(residual * residual, axis=2))))
     if achieved > checked.basis_max_error_m + BASIS_ERROR_SLACK_M:
         raise InputError("clip.basis_max_error_m",

@@ -54,7 +54,8 @@ FLAG_OF_FIELD = {"scenario": "--scenario", "workers": "--workers", "preset": "--
                  "vat_space": "--vat-space", "vat_max_width": "--vat-max-width", "character": "--character",
                  "character.rig": "--rig", "character.weights": "--weights", "motion": "--motion",
                  "joint_map": "--joint-map", "breath": "--breath", "motion_units": "--motion-units",
-                 "preview_scale": "--preview-scale", "animation": "--animation"}
+                 "preview_scale": "--preview-scale", "animation": "--animation", "events": "--events",
+                 "speech": "--speech"}
 
 
 
@@ -238,10 +239,18 @@ def build_parser() -> argparse.ArgumentParser:
     apply.add_argument("--motion", default=None, metavar="MOTION.bvh",
                        help="a BVH motion, retargeted onto the character (default: its own animation, else "
                             "its bind pose)")
-    apply.add_argument("--breath", default=AUTO_BREATH, metavar="auto|STYLE|FILE.toml|CLIP.npz",
-                       help="the breath: auto (the motion's activity blends calm, walking and running breaths), "
-                            "one style preset or file for the whole motion (simulated and cached in OUT/breath/), "
-                            "or a clip.npz of tidal skin (default auto)")
+    apply.add_argument("--breath", default=AUTO_BREATH, metavar="auto|loops|STYLE|FILE.toml|CLIP.npz",
+                       help="the breath: auto (the shot's own: the torso simulated over the motion, its breaths "
+                            "following its activity, events and speech), loops (looping calm, walking and "
+                            "running breaths blended by the activity, one rhythm), one style preset or file for "
+                            "the whole motion (simulated and cached in OUT/breath/), or a clip.npz of tidal skin "
+                            "(default auto)")
+    apply.add_argument("--events", default=None, metavar="EVENTS.toml",
+                       help="breath events of the shot: [[event]] tables of kind hold, exhale_hold, sigh, gasp "
+                            "or keys, each at time_s (with --breath auto)")
+    apply.add_argument("--speech", default=None, metavar="LINES.srt",
+                       help="the shot's dialogue as SubRip subtitles: each cue a phrase, spoken on one exhale "
+                            "(with --breath auto)")
     apply.add_argument("--joint-map", default=None, metavar="MAP.toml",
                        help="roles of the character's (and the motion's) joints, for names tidal does not know")
     apply.add_argument("--formats", default="usd,gltf,vat", metavar="LIST",
@@ -355,7 +364,8 @@ def _cmd_apply(args: argparse.Namespace) -> int:
     api.apply(args.character, rig=args.rig, weights=args.weights, motion=args.motion, breath=args.breath,
               joint_map=args.joint_map, formats=args.formats, fps=args.fps, usd_binary=args.usd_binary,
               usd_flatten=args.usd_flatten, animation=args.animation, motion_units=args.motion_units,
-              preview_scale=args.preview_scale, out=args.out, force=args.force, progress=not args.quiet)
+              preview_scale=args.preview_scale, events=args.events, speech=args.speech, out=args.out,
+              force=args.force, progress=not args.quiet)
     return EXIT_OK
 
 

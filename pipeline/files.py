@@ -11,6 +11,7 @@ MANIFEST_FORMAT = "tidal.manifest/1"
 # ---- file names, each declared once ------------------------------------------------------------
 RECORDING_FILE = "recording.npz"
 METRICS_FILE = "metrics.json"
+BREATH_SCORE_FILE = "breath_score.json"   #: a shot's score (what the torso was asked to do)
 VOLUME_PLOT_FILE = "volume.png"
 RIBS_PLOT_FILE = "ribs.png"
 SECONDARY_FILE = "secondary.npz"

@@ -14,7 +14,15 @@ from tidal.core.errors import InputError
 from tidal.core.limits import MAX_FRAMES, MAX_SIMULATED_S, MAX_SIMULATION_STEPS
 
 from .config import SKIN_PREFIX
-from .files import ALL_VOLUMES_PLOT_FILE, CLIP_FILE, RECORDING_FILE, RUN_LOG_FILE, VOLUME_PLOT_FILE
+from .files import (
+    ALL_VOLUMES_PLOT_FILE,
+    BREATH_SCORE_FILE,
+    CLIP_FILE,
+    METRICS_FILE,
+    RECORDING_FILE,
+    RUN_LOG_FILE,
+    VOLUME_PLOT_FILE,
+)
 from .logs import run_log, stage_logger
 from .outputs import folder_name
 from .stage_graph import STAGES, RunConfig, Task, task
@@ -266,6 +274,72 @@ def check_apply_inputs(files: dict[str, Path], options=None) -> bool:
     return character.animation is not None
 
 
+#: [s] a shot is simulated this much past its score's end, so its clip covers the last frame of the
+#: motion whatever the rates of the recording and the clip
+SHOT_MARGIN_S = 1.0
+SHOT_NAME = "shot"   #: the breath name of a shot (``apply.json``, the clip's style name)
+
+
+def shot_score(files: dict[str, Path], options, events: Path | None = None, speech: Path | None = None):
+    """The breath score of ``tidal apply --breath auto``'s shot, or None when nothing plays once.
+
+    The motion that plays is a shot when it is a BVH, or the character's own animation when it is
+    not a loop (a game's cycle loops, and its breath must too: it keeps the blend of loops). Its
+    activity (``characters.schedule.activity``, on the motion as captured, so any character it is
+    put on gets the same score) gives the ventilation demand at ``options.fps``; the events file
+    and the subtitles are read against the shot's length.
+
+    Parameters
+    ----------
+    files : dict of str to Path
+        As :func:`check_apply_inputs` takes them.
+    options : ApplyOptions
+    events, speech : Path, optional
+        ``--events`` TOML and ``--speech`` SubRip files.
+
+    Returns
+    -------
+    sim.score.BreathScore or None
+
+    Raises
+    ------
+    InputError
+        Events or speech with no motion that plays once; a bad events file or subtitles (naming
+        the event or the cue).
+    """
+    from tidal.characters.animate import closed_loop
+    from tidal.characters.model import ALL_ANIMATIONS
+    from tidal.characters.read import read_character, read_motion
+    from tidal.characters.schedule import AUTO_STYLES, ventilation_demand
+    from tidal.characters.score import build_score, motion_activity, read_events, read_speech
+    from tidal.characters.skeletons import recognise_motion, recognise_skeleton
+
+    from .config import load_style
+
+    motion, roles = None, None
+    if "motion" in files:
+        motion = read_motion(files["motion"], units=options.motion_units)
+        roles = recognise_motion(motion, files.get("joint_map"))
+    elif options.animation != ALL_ANIMATIONS:
+        character = read_character(files["character"], files.get("rig"), files.get("weights"),
+                                   animation=options.animation)
+        if character.animation is not None and closed_loop(character.animation) is None:
+            motion, roles = character.animation, recognise_skeleton(character.skeleton, files.get("joint_map"))
+    if motion is None:
+        for field, given in (("events", events), ("speech", speech)):
+            if given is not None:
+                raise InputError(field, "come with a motion that plays once (a BVH, or the character's own "
+                                        "animation when it is not a loop)", str(given))
+        return None
+    level = motion_activity(motion, roles, options.fps)
+    shot_s = level.size / options.fps
+    event_list = read_events(events, shot_s) if events is not None else ()
+    cues = read_speech(speech, shot_s) if speech is not None else ()
+    presets = [(load_style(name), float(lv)) for name, lv in AUTO_STYLES]
+    return build_score(ventilation_demand(level, options.fps), options.fps, presets, event_list, cues,
+                       name=SHOT_NAME)
+
+
 def apply_plan(out: str | Path, config: RunConfig, files: dict[str, Path], breaths: dict[str, Any],
                clip_root: Path) -> list[Task]:
     """Each breath style's clip stages, then the ``apply`` stage into ``out``.
@@ -276,11 +350,24 @@ def apply_plan(out: str | Path, config: RunConfig, files: dict[str, Path], breat
     """
     import dataclasses
 
+    from tidal.sim.score import BreathScore, score_digest
+
     tasks, inputs = [], {}
     for name, _ in config.apply.breath:
         breath = breaths[name]
         if isinstance(breath, (str, Path)):
             clip = Path(breath)
+        elif isinstance(breath, BreathScore):
+            # a shot: its stages in a folder named by its score (another character, other formats
+            # re-use it; an edited event makes another), simulated a margin past the score's end
+            folder = Path(clip_root) / f"{SHOT_NAME}-{score_digest(breath)[:16]}"
+            shot_config = dataclasses.replace(config, style=breath, baseline=None,
+                                              seconds=breath.duration_s + SHOT_MARGIN_S)
+            check_run(shot_config)
+            tasks += [task(stage, folder, shot_config) for stage in ("simulate", "secondary", "skin", "offsets")]
+            clip = folder / CLIP_FILE
+            inputs["score"] = folder / BREATH_SCORE_FILE
+            inputs["shot_metrics"] = folder / METRICS_FILE
         else:
             # the style's name (a user's style file says it) as one safe path component under clip_root
             folder = Path(clip_root) / folder_name(name)   # as the command line names a style's folder

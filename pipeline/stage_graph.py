@@ -37,6 +37,7 @@ from .files import (
     ALL_VOLUMES_PLOT_FILE,
     APPLY_FILE,
     BREATH_SCHEDULE_FILE,
+    BREATH_SCORE_FILE,
     CHARACTER_GLTF_FILE,
     CHARACTER_PLOT_FILE,
     CHARACTER_USD_BINARY_FILE,
@@ -100,6 +101,9 @@ class ApplyOptions:
         reads them from the posed motion.
     preview_scale : float
         ``preview.gif`` draws the breath this many times larger (1: the real offsets), in [1, 100].
+    shot : bool
+        The breath is the shot's own (one clip simulated from a breath score, ``--breath auto``
+        with a motion that plays once): the stage also writes ``breath_score.json``.
     """
 
     fps: float = 30.0
@@ -110,6 +114,7 @@ class ApplyOptions:
     animation: str | None = None
     motion_units: str | None = None
     preview_scale: float = 1.0
+    shot: bool = False
 
     def __post_init__(self) -> None:
         from tidal.core import validate as val
@@ -147,12 +152,16 @@ class ApplyOptions:
             for folder in self.vat_folders():
                 out += [folder + name[len("vat"):] for name in VAT_FILES]
             out.append(BREATH_SCHEDULE_FILE)
+        if self.shot:
+            out.append(BREATH_SCORE_FILE)
         return (*out, APPLY_FILE, CHARACTER_PLOT_FILE, PREVIEW_FILE, SCHEDULE_PLOT_FILE)
 
     def as_dict(self) -> dict:
+        shot = {"shot": True} if self.shot else {}   # a loop's key as before
         return {"fps": self.fps, "formats": list(self.formats), "usd_binary": self.usd_binary,
                 "breath": [list(b) for b in self.breath], "usd_flatten": self.usd_flatten,
-                "animation": self.animation, "motion_units": self.motion_units, "preview_scale": self.preview_scale}
+                "animation": self.animation, "motion_units": self.motion_units, "preview_scale": self.preview_scale,
+                **shot}
 
 
 @dataclass(frozen=True)
@@ -161,7 +170,7 @@ class RunConfig:
 
     Attributes
     ----------
-    style : sim.control.BreathStyle or None
+    style : sim.control.BreathStyle, sim.score.BreathScore (a shot) or None
     baseline : sim.control.BreathStyle or None
         The calm style a panting or forced-exhale style is judged against (``sim.measure.needs_baseline``).
     anatomy : sim.anatomy.AnatomyConfig or None
@@ -235,6 +244,12 @@ def _fixed(*names: str) -> Callable[[RunConfig], tuple[str, ...]]:
     return lambda config: names
 
 
+def _simulate_outputs(c: RunConfig) -> tuple[str, ...]:
+    """The recording, its metrics and pictures; and, for a score (a shot), the score itself."""
+    shot = c.style is not None and getattr(c.style, "breaths", None) is not None
+    return (RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE, RIBS_PLOT_FILE) + ((BREATH_SCORE_FILE,) if shot else ())
+
+
 def _simulate_key(c: RunConfig) -> dict:
     return {"style": c.style.to_mapping(), "anatomy": c.anatomy.data, "seconds": c.seconds, "fps": c.fps,
             "warmup": c.warmup, "baseline": None if c.baseline is None else c.baseline.to_mapping()}
@@ -248,8 +263,7 @@ def _step_key(step: str) -> Callable[[RunConfig], Mapping[str, Any]]:
 
 
 STAGES: dict[str, Stage] = {s.name: s for s in (
-    Stage("simulate", "simulate", (), _fixed(RECORDING_FILE, METRICS_FILE, VOLUME_PLOT_FILE, RIBS_PLOT_FILE),
-          _simulate_key),
+    Stage("simulate", "simulate", (), _simulate_outputs, _simulate_key),
     Stage("impact", "impact", (), _fixed(IMPACT_FILE),
           lambda c: {"anatomy": c.anatomy.data, "seconds": c.seconds}),
     Stage("secondary", "secondary", (RECORDING_FILE,), _fixed(SECONDARY_FILE), _step_key("secondary")),

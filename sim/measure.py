@@ -365,3 +365,89 @@ def target_rows(metrics: dict, baseline: dict | None = None) -> list[tuple[str, 
         if t.applies(metrics["style"]):
             rows.append((t.quantity, t.value(metrics, baseline), t.target, t.met(metrics, baseline)))
     return rows
+
+
+# ---- a score's recording (a shot) ------------------------------------------------------------
+
+def breath_volumes(time_s: np.ndarray, lung_volume_l: np.ndarray, score) -> list[dict]:
+    """Each breath of ``score`` measured on a lung-volume signal.
+
+    Parameters
+    ----------
+    time_s : (F,) float64 [s]
+        From the score's start.
+    lung_volume_l : (F,) float64 [L]
+    score : sim.score.BreathScore
+
+    Returns
+    -------
+    list of dict
+        Per breath that the signal covers whole: ``start_s``, ``kind``, ``rate_bpm`` (commanded),
+        ``tidal_volume_l`` (the volume's range over the breath, holds included),
+        ``inhale_s``, ``hold_s`` and, for a hold, ``hold_drift`` (the largest change of volume
+        during the hold, as a fraction of the volume at its start).
+    """
+    t = np.asarray(time_s, dtype=np.float64)
+    lung = np.asarray(lung_volume_l, dtype=np.float64)
+    out = []
+    for b in score.breaths:
+        inside = (t >= b.start_s - 1e-9) & (t < b.end_s - 1e-9)
+        if b.end_s > t[-1] + 1e-9 or np.count_nonzero(inside) < 2:
+            break
+        row = {"start_s": b.start_s, "kind": b.kind, "rate_bpm": b.rate_bpm,
+               "tidal_volume_l": float(np.ptp(lung[inside])), "inhale_s": b.duration_s * b.inhale_fraction,
+               "hold_s": b.hold_s}
+        if b.hold_s > 0:
+            held_from = b.start_s + b.hold_phase * b.duration_s
+            during = (t >= held_from - 1e-9) & (t <= held_from + b.hold_s + 1e-9)
+            if np.count_nonzero(during) >= 2:
+                start = float(np.interp(held_from, t, lung))
+                row["hold_drift"] = float(np.max(np.abs(lung[during] - start)) / start)
+        out.append(row)
+    return out
+
+
+def score_metrics(recording: Recording, model: TorsoModel, score) -> dict:
+    """Metrics of a recording driven by a breath score (a shot): each breath's, and the gut's volume.
+
+    Parameters
+    ----------
+    recording : Recording
+    model : TorsoModel
+    score : sim.score.BreathScore
+
+    Returns
+    -------
+    dict
+        JSON-able: ``style`` (the score's name), ``breath_count``, ``breaths``
+        (:func:`breath_volumes`), ``gut_volume_error_max``, ``peak_inspiratory_flow_l_s``,
+        ``peak_expiratory_flow_l_s`` and the timings.
+    """
+    rec = recording
+    gut_rest = float(rec.meta.get("gut_rest_volume_l", model.gut_rest_volume * 1e3))
+    sim_seconds = float(rec.meta.get("warmup_s", 0.0) + rec.meta.get("seconds", rec.frame_count / rec.fps))
+    wall = float(rec.timing.get("loop_wall_seconds", np.nan))
+    flow = np.gradient(rec.lung_volume_l, 1.0 / rec.fps)
+    breaths = breath_volumes(rec.time, rec.lung_volume_l, score)
+    return {
+        "style": score.name,
+        "sim_seconds": sim_seconds,
+        "recorded_seconds": float(rec.meta.get("seconds", rec.frame_count / rec.fps)),
+        "wall_seconds": wall,
+        "real_time_factor": sim_seconds / wall if wall > 0 else float("nan"),
+        "breath_count": len(breaths),
+        "breaths": breaths,
+        "gut_volume_error_max": float(np.max(np.abs(rec.gut_volume_l / gut_rest - 1.0))),
+        "peak_inspiratory_flow_l_s": float(flow.max()),
+        "peak_expiratory_flow_l_s": float(-flow.min()),
+        "element_total": int(model.element_count),
+    }
+
+
+def score_target_rows(metrics: dict) -> list[tuple[str, str, str, bool | None]]:
+    """The rows a shot's simulation is judged on here (the breath-by-breath checks are ``tidal
+    apply``'s, against the score's events): the gut's volume, and the speed for information."""
+    return [("gut volume error while breathing", f"{100 * metrics['gut_volume_error_max']:.2f} %", "≤ 2 %",
+             metrics["gut_volume_error_max"] <= GUT_ERROR_BREATHING),
+            (SPEED_ROW, f"{metrics['real_time_factor']:.1f}× real time in this run",
+             f"a benchmark figure (make bench: ≥ {SPEED_TARGET:g}× real time)", None)]

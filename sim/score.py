@@ -63,6 +63,9 @@ class ScoreBreath:
         How long the breath stays there (0: no hold).
     kind : str
         One of ``KINDS``.
+    demand : float
+        The ventilation demand it was made for, in level units (0 rest, 1 walking, 2 running; a
+        style's breath: 0).
     """
 
     start_s: float
@@ -76,6 +79,7 @@ class ScoreBreath:
     hold_phase: float = 1.0
     hold_s: float = 0.0
     kind: str = "breath"
+    demand: float = 0.0
 
     @property
     def end_s(self) -> float:
@@ -126,7 +130,7 @@ def blend_breaths(a: ScoreBreath, b: ScoreBreath, w: float) -> ScoreBreath:
         rectus_r = mix(a.rectus_r, b.rectus_r)
     else:
         rectus_r = b.rectus_r if b.rectus_drive > 0.0 else a.rectus_r
-    return ScoreBreath(start_s=a.start_s, duration_s=60.0 / rate,
+    return ScoreBreath(start_s=a.start_s, duration_s=60.0 / rate, demand=mix(a.demand, b.demand),
                        inhale_fraction=mix(a.inhale_fraction, b.inhale_fraction),
                        diaphragm_r=mix(a.diaphragm_r, b.diaphragm_r),
                        intercostal_r_mean=mix(a.intercostal_r_mean, b.intercostal_r_mean),
@@ -156,7 +160,7 @@ class BreathScore:
         for i, b in enumerate(self.breaths):
             where = f"score breath {i} at {b.start_s:.3f} s"
             values = (b.start_s, b.duration_s, b.inhale_fraction, b.diaphragm_r, b.intercostal_r_mean,
-                      b.intercostal_r_amplitude, b.rectus_r, b.rectus_drive, b.hold_phase, b.hold_s)
+                      b.intercostal_r_amplitude, b.rectus_r, b.rectus_drive, b.hold_phase, b.hold_s, b.demand)
             if not all(math.isfinite(x) for x in values):
                 raise InputError(where, "have finite parameters", values)
             if abs(b.start_s - expected) > 1e-6:
@@ -304,3 +308,20 @@ def concatenate(breaths: Sequence[ScoreBreath]) -> tuple[ScoreBreath, ...]:
         out.append(moved)
         t = moved.end_s
     return tuple(out)
+
+
+def drive_from_mapping(data: Mapping[str, Any], field: str = "style") -> "BreathStyle | BreathScore":
+    """What a recording, skin or clip was driven by (their ``meta.style``): a score's mapping (its
+    ``format`` is :data:`SCORE_FORMAT`) read back as a :class:`BreathScore`, anything else as a
+    :class:`BreathStyle`."""
+    if isinstance(data, Mapping) and data.get("format") == SCORE_FORMAT:
+        return BreathScore.from_mapping(data, field)
+    return BreathStyle.from_mapping(data)
+
+
+def score_digest(score: BreathScore) -> str:
+    """A SHA-256 of the score's JSON (hex): the same breaths give the same digest."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(score.to_mapping(), sort_keys=True).encode()).hexdigest()

@@ -43,6 +43,7 @@ from .kernel_arrays import (
 from .model import TorsoModel
 from .muscles import anchor_forces_to_bodies, anchor_kinematics, element_forces, element_vector
 from .recording import Recording
+from .score import BreathScore, with_lead_in
 from .skeleton import SkeletonStep, mujoco_functions, skeleton_begin, skeleton_step
 from .soft import integrate_gut, integrate_vertices, mesh_volume_indexed, pressure_forces
 
@@ -876,7 +877,9 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     Parameters
     ----------
     model : TorsoModel
-    style : BreathStyle
+    style : BreathStyle or sim.score.BreathScore
+        A score's time 0 is the recording's: its warm-up is whole breaths of its first breath
+        (``warmup_s`` rounded up to them) before it.
     seconds : float [s]
         Recorded time, after the warm-up.
     fps : float [1/s]
@@ -908,6 +911,12 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     state = sim.initial_state()
     dt = model.timestep
     warmup = default_warmup(style) if warmup_s is None else float(warmup_s)
+    driving = style
+    if isinstance(style, BreathScore):
+        # a score's time starts at the shot: the warm-up is whole breaths of its first breath before it
+        count = math.ceil(warmup / style.period_s - 1e-9) if warmup > 0 else 0
+        warmup = count * style.period_s
+        driving = with_lead_in(style, warmup)
     n_warm = int(round(warmup / dt))
     n_rec = int(round(seconds / dt))
     n_total = n_warm + n_rec
@@ -922,7 +931,7 @@ def simulate(model: TorsoModel, style: BreathStyle, seconds: float, fps: float =
     check_every = max(1, int(round(1.0 / (fps * dt))))  # cheap non-finite check between frames
     strain_every = max(1, int(round(fps * STRAIN_CHECK_PERIOD_S)))
     # Blocks of whole spans of check_every steps: a span (below) never crosses a block's end.
-    signals = StepSignals(style, dt, n_total, model.activation_rise_s, model.activation_fall_s,
+    signals = StepSignals(driving, dt, n_total, model.activation_rise_s, model.activation_fall_s,
                           check_every * max(1, int(round(SIGNAL_BLOCK_S / (check_every * dt)))))
     # the timed loop below measures simulation, not compilation (row 0 is written again at the first frame)
     sim.load_kernels(signals.rows(0)[0], frames if n_frames else None)

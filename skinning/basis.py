@@ -12,6 +12,7 @@ Units: offsets, basis times weights and errors in metres [m]. The basis vectors 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from tidal.core import validate as val
 from tidal.core.errors import caller_error, invalid
@@ -46,6 +47,32 @@ def _largest_vertex_error(residual: np.ndarray) -> float:
     """max over frames and vertices of the Euclidean norm of residual (n, 3V) [m]."""
     per_vertex = residual.reshape(residual.shape[0], -1, 3)
     return float(np.sqrt(np.max(np.sum(per_vertex * per_vertex, axis=2))))
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _first_count_within(residual: np.ndarray, weights: np.ndarray, vectors: np.ndarray, bound: float) -> int:
+    """The smallest K whose residual, ``residual - weights[:, :K] @ vectors[:K]`` peeled one
+    component at a time (``residual`` (n, 3V) is overwritten), has its largest per-vertex norm
+    within ``bound``; ``len(vectors)`` when none does. Each step's update and its largest norm are
+    one pass over the residual (what ``np.outer`` and :func:`_largest_vertex_error` compute, the
+    same products and sums, without their temporaries: a shot's thousands of frames take dozens of
+    steps)."""
+    frames, width = residual.shape
+    for j in range(vectors.shape[0]):
+        largest = 0.0
+        for f in range(frames):
+            w = weights[f, j]
+            for i in range(0, width, 3):
+                x = residual[f, i] - w * vectors[j, i]
+                y = residual[f, i + 1] - w * vectors[j, i + 1]
+                z = residual[f, i + 2] - w * vectors[j, i + 2]
+                residual[f, i], residual[f, i + 1], residual[f, i + 2] = x, y, z
+                norm2 = x * x + y * y + z * z
+                if norm2 > largest:
+                    largest = norm2
+        if np.sqrt(largest) <= bound:
+            return j + 1
+    return vectors.shape[0]
 
 
 def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: int | None = None
@@ -99,13 +126,8 @@ def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: 
     if k is None:
         # Peel one component at a time off the residual; the per-vertex maximum need not fall
         # monotonically with K, so scan upward and stop at the first K within the bound.
-        residual = matrix.copy()
-        count = rank_limit
-        for j in range(rank_limit):
-            residual -= np.outer(all_weights[:, j], right_vectors[j])
-            if _largest_vertex_error(residual) <= max_error_m:
-                count = j + 1
-                break
+        count = _first_count_within(matrix.copy(), np.ascontiguousarray(all_weights),
+                                    np.ascontiguousarray(right_vectors), float(max_error_m))
     else:
         count = int(k)
 
@@ -202,6 +224,10 @@ def shape_normal_offsets(weights: np.ndarray, normal_offsets: np.ndarray) -> np.
     """
     weights = np.asarray(weights, dtype=np.float64)
     frames, vertices, _ = normal_offsets.shape
-    solution, *_ = np.linalg.lstsq(weights, np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1),
-                                   rcond=None)
+    # the pseudo-inverse of the small (F, K) weights, then one matrix product: lstsq's solution (the
+    # same cut-off of small singular values, max(F, K) eps), without LAPACK's slow path for the
+    # thousands of right-hand sides a shot's clip has
+    cutoff = max(weights.shape) * np.finfo(np.float64).eps
+    inverse = np.linalg.pinv(weights, rtol=cutoff) if weights.size else weights.T
+    solution = inverse @ np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1)
     return solution.reshape(weights.shape[1], vertices, 3)

@@ -5,6 +5,7 @@ data gives the same bytes). Units: metres, seconds.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,6 +127,17 @@ class BreathClip(NpzFile):
     def frame_count(self) -> int:
         """F, the number of frames in the loop."""
         return int(self.offsets.shape[0])
+
+    def head(self, frames: int) -> "BreathClip":
+        """A shot's clip (``meta.looping`` False) cut to its first ``frames`` frames (at most F), its
+        ``period_s`` their length: what plays of it under a motion. The basis bound still holds (it
+        bounds every frame)."""
+        if self.meta.get("looping", True) is not False:
+            raise ValueError("only a shot's clip (one that plays once) can be cut")
+        n = max(1, min(int(frames), self.frame_count))
+        return dataclasses.replace(self, offsets=self.offsets[:n], normal_offsets=self.normal_offsets[:n],
+                                   tangent_offsets=self.tangent_offsets[:n], weights=self.weights[:n],
+                                   lung_volume_l=self.lung_volume_l[:n], period_s=n / float(self.fps))
 
     # read back by NpzFile.load_npz: each array's kind, shape and sizes (every V, F and K the same)
     # and finite values; how the arrays agree beyond their shapes (the basis bound, the style's

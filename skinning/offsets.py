@@ -623,3 +623,58 @@ def make_loop(points: np.ndarray, normals: np.ndarray, du: np.ndarray, times: np
         t_start=t_start,
         seam_mm=seam_mm,
     )
+
+
+def make_shot(points: np.ndarray, normals: np.ndarray, du: np.ndarray, times: np.ndarray,
+              lung_volume: np.ndarray, bind_s: float) -> BreathLoop:
+    """Every skin frame of a shot as offsets from its shape at ``bind_s``: a clip that plays once.
+
+    The shot's frames are kept as they were sampled (no loop is cut, nothing is resampled): frame
+    k is the skin at ``times[k]``. The bind shape, normals and tangent frames are the skin's at
+    ``bind_s`` (the first breath's end of exhale), by the same cubic spline :func:`make_loop` uses.
+
+    Parameters
+    ----------
+    points, normals, du : (F, V, 3) float32 or float64
+        As in :func:`make_loop`.
+    times : (F,) float64 [s]
+        Evenly spaced, from the shot's start.
+    lung_volume : (F,) float64 [L]
+    bind_s : float [s]
+        Within ``times``.
+
+    Returns
+    -------
+    BreathLoop
+        ``period_s`` the shot's length (F frames at ``fps``), ``t_start`` = ``bind_s``, ``seam_mm`` 0
+        (a shot does not loop).
+
+    Raises
+    ------
+    ValueError
+        ``bind_s`` outside the frames, or malformed input.
+    """
+    times = _sample_times(times)
+    frame_count = times.size
+    points = _frames_of_points("points", points, frame_count)
+    normals = _frames_of_points("normals", normals, frame_count)
+    du = _frames_of_points("du", du, frame_count)
+    lung_volume = _per_frame("lung_volume", lung_volume, frame_count, ())
+    if not times[0] - 1e-9 <= bind_s <= times[-1] + 1e-9:
+        raise invalid("bind_s", f"lie within the frames ({times[0]:g}-{times[-1]:g} s)", bind_s)
+    query = np.array([float(bind_s)])
+    rest_points = _spline_at(points, times, query)[0]
+    rest_normals = _spline_at(normals, times, query)[0]
+    rest_normals = rest_normals / np.linalg.norm(rest_normals, axis=-1, keepdims=True)
+    rest_frames = tangent_frames(rest_normals, _spline_at(du, times, query)[0])
+    frames = points.astype(np.float64)
+    offsets = frames - rest_points
+    shot_normals = normals.astype(np.float64)
+    shot_normals /= np.linalg.norm(shot_normals, axis=-1, keepdims=True)
+    fps = (frame_count - 1) / (times[-1] - times[0]) if frame_count > 1 else 1.0
+    return BreathLoop(
+        rest_points=_read_only(rest_points), frames=_read_only(frames), offsets=_read_only(offsets),
+        tangent_offsets=_read_only(to_tangent_space(offsets, rest_frames)),
+        rest_normals=_read_only(rest_normals), normal_offsets=_read_only(shot_normals - rest_normals),
+        tangent_frames=_read_only(rest_frames), lung_volume_l=_read_only(lung_volume.astype(np.float64)),
+        fps=float(fps), period_s=float(frame_count / fps), t_start=float(bind_s), seam_mm=0.0)

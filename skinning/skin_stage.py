@@ -26,13 +26,14 @@ from tidal.core.errors import InputError
 from tidal.core.limits import MAX_CLIP_FPS, MAX_SKIN_SAMPLES, MAX_SKIN_VERTICES, MIN_FPS
 from tidal.sim.control import BreathStyle
 from tidal.sim.recording import Recording
+from tidal.sim.score import BreathScore, drive_from_mapping
 
 from .basis import as_blend_shapes, pca_basis
 from .clip import BreathClip, SkinFrames
 from .fat import FatLayer, grid_faces, grid_uv, offset_surface, thickness_map, with_seam
 from .nurbs import SurfaceFitter, SurfaceLayout
 from .nurbs import normals as surface_normals
-from .offsets import make_loop
+from .offsets import make_loop, make_shot
 from .trace import TraceBinding, TraceGrid, bind_trace_grid, trace_positions
 
 if TYPE_CHECKING:   # a type only: the skin never runs the secondary layer's simulation
@@ -176,8 +177,14 @@ def _resample_linear(frames: np.ndarray, times: np.ndarray, query: np.ndarray) -
     return a + frac.reshape(shape) * (b - a)
 
 
-def check_recording(recording: Recording, cfg: SkinConfig | None = None) -> BreathStyle:
-    """The style a recording was made with, after checking it can be skinned.
+def shot_bind_time(score: BreathScore) -> float:
+    """[s] A shot's bind shape: its first breath's end of exhale (before a hold at the exhale's end)."""
+    first = score.breaths[0]
+    return first.start_s + first.duration_s + (first.hold_s if first.hold_phase < 1.0 else 0.0)
+
+
+def check_recording(recording: Recording, cfg: SkinConfig | None = None) -> BreathStyle | BreathScore:
+    """The style (or a shot's score) a recording was made with, after checking it can be skinned.
 
     Parameters
     ----------
@@ -187,19 +194,25 @@ def check_recording(recording: Recording, cfg: SkinConfig | None = None) -> Brea
 
     Returns
     -------
-    BreathStyle
+    BreathStyle or sim.score.BreathScore
 
     Raises
     ------
     InputError
-        Field ``recording``: no style in its meta, fewer than 4 frames or two breaths, or too long
+        Field ``recording``: no style in its meta, fewer than 4 frames or two breaths (a score's:
+        not from its start past its first breath), or too long
         for the skin; or the skin config's field (``offsets.fps``) that cannot resolve its breath.
     """
     if "style" not in recording.meta:
         raise InputError("recording", "hold meta.style (made by this version's tidal simulate)", "missing")
-    style = BreathStyle.from_mapping(recording.meta["style"])
+    style = drive_from_mapping(recording.meta["style"], "recording.meta.style")
     span = recording.time[-1] - recording.time[0] if recording.frame_count else 0.0
-    if recording.frame_count < 4 or span < 2.0 * style.period_s:
+    if isinstance(style, BreathScore):
+        bind = shot_bind_time(style)
+        if recording.frame_count < 4 or recording.time[0] > 1e-9 or recording.time[-1] + 1e-9 < bind:
+            raise InputError("recording", f"cover its score from 0 s past its first breath's end of exhale "
+                                          f"({bind:g} s)", f"{recording.time[0]:.2f}-{recording.time[-1]:.2f} s")
+    elif recording.frame_count < 4 or span < 2.0 * style.period_s:
         # a whole breath from one end of exhale to the next always fits in two periods
         raise InputError("recording", f"cover at least two breaths ({2 * style.period_s:g} s) so a whole "
                                       "one can be cut from it", f"{span:.2f} s")
@@ -356,7 +369,9 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
         Field ``recording``: the breath does not repeat within it (no whole breath from one end of
         exhale to the next).
     """
-    style = BreathStyle.from_mapping(skin.meta["style"])
+    style = drive_from_mapping(skin.meta["style"], "skin.meta.style")
+    if isinstance(style, BreathScore):
+        return make_shot_clip(skin, cfg, style)
     try:
         # float32 as stored: make_loop widens only the samples its splines use (a breath), not the skin
         loop = make_loop(skin.frames, skin.normals, skin.tangents, skin.time, skin.lung_volume_l, style.period_s,
@@ -379,6 +394,32 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
                       fps=float(loop.frame_count / style.period_s), period_s=float(style.period_s),
                       loop_seam_mm=float(loop.seam_mm),
                       meta=meta)
+
+
+def make_shot_clip(skin: SkinFrames, cfg: SkinConfig, score: BreathScore) -> BreathClip:
+    """The ``offsets`` stage for a shot: every skin frame of it, as offsets from the bind shape at its
+    first breath's end of exhale, and one blend-shape basis over all of them within the skin's bound.
+
+    The clip plays once: ``meta.looping`` is False, its ``period_s`` is the shot's length
+    (``frames / fps``) and its ``loop_seam_mm`` 0 (it has no seam).
+    """
+    bind = shot_bind_time(score)
+    try:
+        shot = make_shot(skin.frames, skin.normals, skin.tangents, skin.time, skin.lung_volume_l, bind)
+    except ValueError as err:
+        raise InputError("recording", "cover its score's first breath", str(err)) from None
+    basis, weights, basis_error = pca_basis(shot.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
+    components = int(basis.shape[0])
+    basis, weights = as_blend_shapes(basis, weights)
+    meta = {"style": score.to_mapping(), "rows": skin.rows, "columns": skin.columns, "basis_components": components,
+            "skin_config": cfg.source, "t_start_s": float(skin.time[0]), "bind_s": bind, "looping": False,
+            "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
+    return BreathClip(rest_points=np.asarray(shot.rest_points), faces=skin.faces, uv=skin.uv,
+                      rest_normals=np.asarray(shot.rest_normals), offsets=np.asarray(shot.offsets),
+                      normal_offsets=np.asarray(shot.normal_offsets), tangent_frames=np.asarray(shot.tangent_frames),
+                      tangent_offsets=np.asarray(shot.tangent_offsets), basis=basis, weights=weights,
+                      basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(shot.lung_volume_l),
+                      fps=float(shot.fps), period_s=float(shot.period_s), loop_seam_mm=0.0, meta=meta)
 
 
 def make_skin(recording: Recording, secondary: SecondaryRecording, cfg: SkinConfig,
@@ -438,8 +479,8 @@ def skin_target_rows(metrics: dict, style_name: str) -> list[tuple[str, str, str
         ("abdomen outward at the navel", f"{m['abdomen_outward_mm']:.2f} mm, correlation with lung volume "
                                          f"{m['abdomen_outward_lung_correlation']:.2f}",
          "moves out with the inhale (casual)", m["abdomen_outward_lung_correlation"] > 0.5 if calm else None),
-        ("loop seam", f"{m['loop_seam_mm']:.4f} mm", f"≤ {LOOP_SEAM_LIMIT_MM:g} mm",
-         m["loop_seam_mm"] <= LOOP_SEAM_LIMIT_MM),
+        ("loop seam", f"{m['loop_seam_mm']:.4f} mm" if m.get("looping", True) else "a shot: plays once",
+         f"≤ {LOOP_SEAM_LIMIT_MM:g} mm", m["loop_seam_mm"] <= LOOP_SEAM_LIMIT_MM if m.get("looping", True) else None),
         ("blend-shape reconstruction", f"{m['basis_components']} components in {m['basis_shapes']} shapes, "
                                        f"{m['basis_max_error_mm']:.3f} mm",
          f"≤ {BASIS_LIMIT_MM:g} mm", m["basis_max_error_mm"] <= BASIS_LIMIT_MM + 1e-9),
@@ -487,6 +528,8 @@ def skin_metrics(clip: BreathClip) -> dict:
                            "basis_shapes": int(clip.basis.shape[0]),
                            "basis_components": int(clip.meta.get("basis_components", clip.basis.shape[0])),
                            "basis_max_error_mm": clip.basis_max_error_m * 1e3, "loop_seam_mm": clip.loop_seam_mm}
+    if clip.meta.get("looping", True) is False:   # a shot's clip plays once
+        out["looping"] = False
     for name, k in marks.items():
         d = clip.offsets[:, k]
         centred = d - d.mean(axis=0)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tidal.bench.shot_motion import BODY_CM, END_SITES_CM
 from tidal.characters.bvh import (
     LEG_LENGTH_M,
     SNAP_TOLERANCE,
@@ -28,24 +29,9 @@ from tidal.core.errors import InputError
 
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "cmu"
 
-# A standing adult in centimetres, Y up, facing +Z, left = +X, arms hanging: (name, parent, offset).
+# A standing adult in centimetres, Y up, facing +Z, left = +X, arms hanging (the shot benchmark's).
 # Hip joint to knee 43 cm, knee to ankle 42 cm: a leg of 85 cm, an adult's.
-BODY_CM = [
-    ("Hips", None, (0.0, 95.0, 0.0)),
-    ("LeftUpLeg", "Hips", (9.0, -5.0, 0.0)), ("LeftLeg", "LeftUpLeg", (0.0, -43.0, 0.0)),
-    ("LeftFoot", "LeftLeg", (0.0, -42.0, 0.0)), ("LeftToeBase", "LeftFoot", (0.0, -6.0, 13.0)),
-    ("RightUpLeg", "Hips", (-9.0, -5.0, 0.0)), ("RightLeg", "RightUpLeg", (0.0, -43.0, 0.0)),
-    ("RightFoot", "RightLeg", (0.0, -42.0, 0.0)), ("RightToeBase", "RightFoot", (0.0, -6.0, 13.0)),
-    ("LowerBack", "Hips", (0.0, 10.0, 0.0)), ("Spine", "LowerBack", (0.0, 15.0, 0.0)),
-    ("Spine1", "Spine", (0.0, 15.0, 0.0)), ("Neck", "Spine1", (0.0, 12.0, 0.0)), ("Head", "Neck", (0.0, 10.0, 0.0)),
-    ("LeftShoulder", "Spine1", (3.0, 8.0, 0.0)), ("LeftArm", "LeftShoulder", (14.0, 0.0, 0.0)),
-    ("LeftForeArm", "LeftArm", (0.0, -29.0, 0.0)), ("LeftHand", "LeftForeArm", (0.0, -26.0, 0.0)),
-    ("RightShoulder", "Spine1", (-3.0, 8.0, 0.0)), ("RightArm", "RightShoulder", (-14.0, 0.0, 0.0)),
-    ("RightForeArm", "RightArm", (0.0, -29.0, 0.0)), ("RightHand", "RightForeArm", (0.0, -26.0, 0.0)),
-]
 LEG_CM = 85.0
-END_SITES_CM = {"LeftToeBase": (0.0, 0.0, 5.0), "RightToeBase": (0.0, 0.0, 5.0), "Head": (0.0, 18.0, 0.0),
-                "LeftHand": (0.0, -18.0, 0.0), "RightHand": (0.0, -18.0, 0.0)}
 FPS = 60
 FRAMES = 150            # 1 s standing, then a walk at 1.2 m/s, a stride every 1.1 s
 

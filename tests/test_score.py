@@ -182,12 +182,10 @@ def test_a_simulated_sigh_holds_at_least_twice_the_breaths_before_it(presets):
     breaths before it (measured 2.8 times)."""
     from tidal.pipeline.config import load_anatomy
     from tidal.sim.anatomy import build_torso
-    from tidal.sim.score import with_lead_in
-    from tidal.sim.simulate import default_warmup, simulate
+    from tidal.sim.simulate import simulate
 
     score = build_score(np.zeros(int(24 * FPS)), FPS, presets, (Event("sigh", 12.0),))
-    recording = simulate(build_torso(load_anatomy()), with_lead_in(score, default_warmup(score)),
-                         seconds=score.duration_s, fps=FPS)
+    recording = simulate(build_torso(load_anatomy()), score, seconds=score.duration_s, fps=FPS)
     t = recording.time - recording.time[0]
 
     def tidal_volume(b: ScoreBreath) -> float:

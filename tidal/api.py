@@ -42,7 +42,8 @@ DEFAULT_IMPACT_SECONDS = 3.0   #: simulated time of the impact scenario [s]
 DEFAULT_FPS = 60.0             #: recording rate [frames/s]
 DEFAULT_OUT_ROOT = Path("out")
 ALL_STYLES = "all"             #: ``run(ALL_STYLES)``: every shipped preset
-AUTO_BREATH = "auto"           #: ``apply(breath=AUTO_BREATH)``: the breath follows the motion's activity
+AUTO_BREATH = "auto"           #: ``apply(breath=AUTO_BREATH)``: the shot's own breath, simulated from its score
+LOOPS_BREATH = "loops"         #: ``apply(breath=LOOPS_BREATH)``: looping clips blended by the motion's activity
 SCENARIOS = ("impact",)
 
 log = logging.getLogger("tidal.api")
@@ -342,8 +343,8 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
           motion: str | Path | None = None, breath: str | Path = AUTO_BREATH, joint_map: str | Path | None = None,
           formats: Sequence[str] | str = ("usd", "gltf", "vat"), fps: float = 30.0, usd_binary: bool = False,
           usd_flatten: bool = False, animation: str | None = None, motion_units: str | None = None,
-          preview_scale: float = 1.0, out: str | Path | None = None, force: bool = False,
-          progress: bool = False) -> Result:
+          preview_scale: float = 1.0, events: str | Path | None = None, speech: str | Path | None = None,
+          out: str | Path | None = None, force: bool = False, progress: bool = False) -> Result:
     """Carry tidal's breath onto a user's skinned character playing a motion.
 
     Parameters
@@ -355,8 +356,11 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
     motion : str or Path, optional
         A BVH retargeted onto the character (default: its own animation, else its bind pose).
     breath : str or Path
-        ``"auto"`` (the breath follows the motion's activity: casual, walk, run), a style preset, a
-        style TOML, or a ``clip.npz``.
+        ``"auto"``: the shot's own breath. A breath score is made from the motion's activity
+        (between the casual, walk and run presets), ``events`` and ``speech``, and the torso is
+        simulated over the shot (cached in ``OUT/breath/shot-<score>/``). A motion that loops (a
+        game's cycle), or none, keeps looping breaths. ``"loops"``: the casual, walk and run loops
+        blended by the activity, one rhythm. Or a style preset, a style TOML, or a ``clip.npz``.
     joint_map : str or Path, optional
         A TOML naming the character's joints by role, when its names are not recognised.
     formats : sequence of str, or a comma-separated str
@@ -371,6 +375,10 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
         The BVH's units (``m``, ``cm``, ``mm``, ``in``, ``ft`` or metres per unit).
     preview_scale : float
         ``preview.gif`` draws the breath this many times larger, in [1, 100].
+    events : str or Path, optional
+        A TOML of ``[[event]]`` tables (hold, exhale_hold, sigh, gasp, keys) for the shot.
+    speech : str or Path, optional
+        SubRip subtitles: the shot's dialogue.
     out : str or Path, optional
         Output folder (default ``out/apply/<character>``).
     force, progress : bool
@@ -386,7 +394,7 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
     from tidal.pipeline.files import APPLY_FILE, RUN_LOG_FILE
     from tidal.pipeline.logs import run_log
     from tidal.pipeline.outputs import folder_lock, make_folder
-    from tidal.pipeline.plans import apply_plan, check_apply_inputs
+    from tidal.pipeline.plans import SHOT_NAME, apply_plan, check_apply_inputs, shot_score
     from tidal.pipeline.stage_graph import ApplyOptions, RunConfig
 
     options = ApplyOptions(fps=fps, formats=_formats(formats), usd_binary=usd_binary, usd_flatten=usd_flatten,
@@ -399,10 +407,24 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
                 raise InputError(f"character.{name}" if name in ("rig", "weights") else name,
                                  "be an existing file", str(value))
             files[name] = Path(value)
+    for name, value in (("events", events), ("speech", speech)):
+        if value is not None:
+            if str(breath) != AUTO_BREATH:
+                raise InputError(name, "come with --breath auto (the shot's own breath)", str(breath))
+            if not Path(value).is_file():
+                raise InputError(name, "be an existing file", str(value))
     moves = check_apply_inputs(files, options)
-    breaths, levels = _breaths(str(breath), moves)
+    score = None
+    if str(breath) == AUTO_BREATH:
+        score = shot_score(files, options, *(None if v is None else Path(v) for v in (events, speech)))
+    if score is not None:
+        breaths, levels = {SHOT_NAME: score}, ((SHOT_NAME, 0.0),)
+        files.update({name: Path(v) for name, v in (("events", events), ("speech", speech)) if v is not None})
+    else:
+        breaths, levels = _breaths(str(breath), moves)
     cfg = RunConfig(anatomy=config.load_anatomy(), seconds=DEFAULT_SECONDS, fps=DEFAULT_FPS,
-                    skin=config.load_skin_config(), apply=dataclasses.replace(options, breath=levels))
+                    skin=config.load_skin_config(),
+                    apply=dataclasses.replace(options, breath=levels, shot=score is not None))
     folder = Path(out) if out else DEFAULT_OUT_ROOT / "apply" / _folder_name(Path(character).stem)
     plan = apply_plan(folder, cfg, files, breaths, folder / "breath")
     with _command(), folder_lock(make_folder(folder)), run_log(folder / RUN_LOG_FILE):
@@ -529,12 +551,12 @@ def _breaths(breath: str, moves: bool) -> tuple[dict[str, Any], tuple[tuple[str,
         clip = load_input(BreathClip, breath, "breath", "clip.npz")
         name = str(clip.meta.get("style", {}).get("name", "clip"))
         return {name: Path(breath)}, ((name, 0.0),)
-    if breath == AUTO_BREATH and moves:
+    if breath in (AUTO_BREATH, LOOPS_BREATH) and moves:
         from tidal.characters.schedule import AUTO_STYLES
 
         return ({name: config.load_style(name) for name, _ in AUTO_STYLES},
                 tuple((name, float(level)) for name, level in AUTO_STYLES))
-    style = config.load_style(DEFAULT_STYLE if breath == AUTO_BREATH else breath)
+    style = config.load_style(DEFAULT_STYLE if breath in (AUTO_BREATH, LOOPS_BREATH) else breath)
     return {style.name: style}, ((style.name, 0.0),)
 
 

@@ -22,6 +22,7 @@ from tidal.exporters.common import check_clip
 from tidal.pipeline.files import (
     APPLY_FILE,
     BREATH_SCHEDULE_FILE,
+    BREATH_SCORE_FILE,
     CHARACTER_GLTF_FILE,
     CHARACTER_PLOT_FILE,
     CHARACTER_USD_BINARY_FILE,
@@ -35,7 +36,14 @@ from tidal.pipeline.logs import stage_logger
 from tidal.pipeline.outputs import OutputDir
 from tidal.pipeline.stage_graph import RunConfig
 from tidal.pipeline.steps import load_input
-from tidal.pipeline.steps.character_pictures import describe_schedule, plot_breath, plot_schedule, write_preview
+from tidal.pipeline.steps.character_pictures import (
+    describe_schedule,
+    plot_breath,
+    plot_schedule,
+    plot_shot,
+    write_preview,
+)
+from tidal.skinning.basis import reconstruct
 from tidal.skinning.clip import BreathClip
 
 log = stage_logger("apply")
@@ -54,14 +62,18 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
     target = recognise_skeleton(character.skeleton, joint_map)
     joints = torso_joints_from_roles(character, target)
     clips = [load_input(BreathClip, inputs[f"breath:{name}"], "breath", CLIP_FILE) for name, _ in options.breath]
-    for clip in clips:   # the export's checks too: nothing the writers cannot hold reaches them
-        check_clip(clip)
-    clip = clips[0]
     levels = [level for _, level in options.breath]
-    plays, source_summary = _motions(character, target, inputs, options)
+    plays, source_summary, performed = _motions(character, target, inputs, options)
+    if options.shot:   # the frames of the shot that play (the simulation ran a margin past them)
+        motion = plays[0][2]
+        clips = [clips[0].head(int(np.ceil(motion.duration_s * clips[0].fps)) + 2)]
+    # the export's checks too: nothing the writers cannot hold reaches them (checked once, kept)
+    clips = [check_clip(clip) for clip in clips]
+    clip = clips[0]
     breaths = [breath_on_character(character, joints, clip) for clip in clips]   # one mapping for every animation
+    # a shot's clip plays once over its motion; a loop's motion plays over whole breaths
     applies = [animate(character, joints, clips, motion=motion, fps=options.fps, levels=levels, name=name,
-                       source_animation=index, loop=index is not None, breaths=breaths)
+                       source_animation=index, loop=index is not None and not options.shot, breaths=breaths)
                for name, index, motion in plays]
     primary = next((k for k, (_, index, _) in enumerate(plays) if index == character.animation_index), 0)
     applied = applies[primary]
@@ -83,7 +95,7 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
         write_character_gltf(everything, out.path(CHARACTER_GLTF_FILE))
     if "vat" in options.formats:
         _vat(applied, breaths, clips, options, out)
-    largest = max(float(np.linalg.norm(np.einsum("fk,knc->fnc", animated.weights, b.offsets), axis=2).max())
+    largest = max(float(np.linalg.norm(reconstruct(b.offsets, animated.weights), axis=2).max())
                   for b in animated.breath)
     # the style that plays most of the (primary) animation, not merely the first clip's; the
     # schedule's styles are the clips', in order
@@ -107,16 +119,66 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
                         "cycles": a.animated.cycles, "frames": a.animated.frame_count,
                         "schedule": _schedule_summary(a.schedule)} for a in applies],
     }
+    shot = _shot(inputs, options, clip, performed, animated.frame_count) if options.shot else None
+    if shot is not None:
+        summary["breath"] = {"style": "shot", "period_s": clip.period_s, "shapes": len(animated.shape_names),
+                             "score": shot["summary"]}
+        summary["animations"][0]["schedule"] = shot["summary"]
+        summary["checks"] = shot["checks"]
+        out.write_json(BREATH_SCORE_FILE, shot["file"])
+        for row in shot["checks"]:
+            if row["met"] is False:
+                log.warning(f"shot check not met: {row['check']}: {row['measured']} (target {row['target']})")
     out.write_json(APPLY_FILE, summary)
     shown = plot_breath(applied, out.path(CHARACTER_PLOT_FILE))
     write_preview(applied, out.path(PREVIEW_FILE), scale=options.preview_scale)
-    plot_schedule(applied.schedule, out.path(SCHEDULE_PLOT_FILE), shown=shown)
+    if shot is not None:
+        plot_shot(shot["score"], clip, shot["levels"], shot["demand"], options.fps, shot["events"], shot["cues"],
+                  out.path(SCHEDULE_PLOT_FILE), shown=shown / options.fps)
+    else:
+        plot_schedule(applied.schedule, out.path(SCHEDULE_PLOT_FILE), shown=shown)
+    described = (describe_schedule(applied.schedule) if shot is None else
+                 f"the shot's own ({shot['summary']['breaths']} breaths, {shot['summary']['rate_bpm']['min']:.1f}-"
+                 f"{shot['summary']['rate_bpm']['max']:.1f} /min, {len(animated.shape_names)} shapes)")
     log.info(f"apply: {character.name}, {animated.frame_count} frames at {animated.fps:g} fps, breath "
-             f"{describe_schedule(applied.schedule)} on {sum(summary['torso_vertices'].values())} torso vertices "
+             f"{described} on {sum(summary['torso_vertices'].values())} torso vertices "
              f"(scale {applied.breath.scale:.2f}, largest offset {largest * 1e3:.1f} mm)")
 
 
-def _motions(character, target, inputs: Mapping[str, Path], options) -> tuple[list, dict | None]:
+def _shot(inputs: Mapping[str, Path], options, clip, performed, frame_count: int) -> dict:
+    """A shot's score read back, its events and cues, the activity and demand it was made from, its
+    checks (``characters.shot_checks``) and what ``apply.json`` and ``breath_score.json`` say of it."""
+    import json
+
+    from tidal.characters.schedule import AUTO_STYLES, ventilation_demand
+    from tidal.characters.score import motion_activity, read_events, read_speech
+    from tidal.characters.shot_checks import shot_checks
+    from tidal.pipeline.config import load_style
+    from tidal.sim.score import BreathScore
+
+    score = BreathScore.from_mapping(json.loads(Path(inputs["score"]).read_text()), "score")
+    metrics = json.loads(Path(inputs["shot_metrics"]).read_text())
+    shot_s = frame_count / options.fps
+    events = read_events(inputs["events"], shot_s) if "events" in inputs else ()
+    cues = read_speech(inputs["speech"], shot_s) if "speech" in inputs else ()
+    levels = motion_activity(*performed, options.fps)
+    presets = [(name, float(level), load_style(name).rate_bpm) for name, level in AUTO_STYLES]
+    checks = shot_checks(score, clip, cues, presets, gut_volume_error_max=metrics.get("gut_volume_error_max"))
+    kinds = {k: sum(1 for b in score.breaths if b.kind == k) for k in ("breath", "sigh", "gasp", "speech")}
+    rates = [b.rate_bpm for b in score.breaths]
+    summary = {"breaths": len(score.breaths), "kinds": kinds, "holds": sum(1 for b in score.breaths if b.hold_s > 0),
+               "duration_s": score.duration_s, "shot_s": shot_s, "rate_bpm": {"min": min(rates), "max": max(rates)},
+               "events": len(events), "cues": len(cues), "bind_s": clip.meta.get("bind_s"),
+               "checks_met": sum(1 for r in checks if r["met"] is True),
+               "checks_not_met": sum(1 for r in checks if r["met"] is False)}
+    file = {**score.to_mapping(), "shot_s": shot_s,
+            "events": [{k: v for k, v in vars(e).items() if v is not None} for e in events],
+            "cues": [vars(c) for c in cues]}
+    return {"score": score, "events": events, "cues": cues, "levels": levels,
+            "demand": ventilation_demand(levels, options.fps), "checks": checks, "summary": summary, "file": file}
+
+
+def _motions(character, target, inputs: Mapping[str, Path], options) -> tuple[list, dict | None, tuple]:
     """What plays: ``[(animation name, index of the file's animation or None, Motion or None)]``
     and the motion's summary for apply.json. A BVH (retargeted) replaces the character's own
     animations; else the chosen one plays, or every one (``--animation all``), each breathing on its
@@ -130,9 +192,9 @@ def _motions(character, target, inputs: Mapping[str, Path], options) -> tuple[li
         motion = retarget(source, source_map, character, target)
         return [("breath", None, motion)], {"file": Path(inputs["motion"]).name, "frames": source.frame_count,
                                             "fps": source.fps, "joints": joint_roles_summary(source_map),
-                                            "notes": list(source.notes)}
+                                            "notes": list(source.notes)}, (source, source_map)
     if character.animation is None:
-        return [("breath", None, None)], None
+        return [("breath", None, None)], None, (None, None)
     if options.animation == ALL_ANIMATIONS:
         from tidal.characters.read import read_character_animations
 
@@ -148,7 +210,7 @@ def _motions(character, target, inputs: Mapping[str, Path], options) -> tuple[li
         plays = [(_breath_name(info), info.index, character.animation)]
     return plays, {"file": "the character's own animation" + ("s" if len(plays) > 1 else ""),
                    "animations": [name for name, _, _ in plays], "frames": character.animation.frame_count,
-                   "fps": character.animation.fps}
+                   "fps": character.animation.fps}, (character.animation, target)
 
 
 def _breath_name(info) -> str:

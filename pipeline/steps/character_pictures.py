@@ -437,6 +437,66 @@ def plot_schedule(plan, path: Path, shown: int | None = None) -> None:
         figure.savefig(path, format="png", dpi=FIGURE_DPI, metadata=PNG_METADATA)
 
 
+#: the colours of a shot's marked spans, by what made them
+SPAN_COLOURS = {"hold": "tab:red", "exhale_hold": "tab:purple", "sigh": "tab:green", "gasp": "tab:orange",
+                "keys": "tab:olive", "speech": "tab:blue"}
+
+
+def plot_shot(score, clip, levels: np.ndarray, demand: np.ndarray, fps: float, events, cues, path: Path,
+              shown: float | None = None) -> None:
+    """breath_schedule.png for a shot: activity and demand; the simulated lung volume; each breath's
+    rate and depth (its tidal volume measured on the lung volume); the events and the speech cues
+    as marked spans over all three. ``shown`` [s] marks the time character_breath.png shows."""
+    import matplotlib.style
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    from tidal.pipeline.plots import FIGURE_DPI, PNG_METADATA
+    from tidal.sim.measure import breath_volumes
+
+    times = np.arange(len(levels)) / fps
+    lung = np.asarray(clip.lung_volume_l)
+    lung_t = np.arange(lung.size) / float(clip.fps)
+    keep = lung_t <= times[-1] + 1e-9
+    measured = breath_volumes(lung_t, lung, score)
+    with matplotlib.style.context("default"):
+        figure = Figure(figsize=(9.0, 7.5), dpi=FIGURE_DPI, layout="constrained")
+        FigureCanvasAgg(figure)
+        ax = figure.subplots(4, 1, sharex=True)
+        ax[0].plot(times, levels, label="activity")
+        ax[0].plot(times, demand, label="ventilation demand")
+        ax[0].set_ylabel("level\n(0 rest, 1 walk, 2 run)")
+        ax[1].plot(lung_t[keep], lung[keep], color="k", linewidth=1.0)
+        ax[1].set_ylabel("lung volume [L]\n(simulated)")
+        starts = [m["start_s"] for m in measured]
+        ax[2].step(starts, [m["rate_bpm"] for m in measured], where="post")
+        ax[2].set_ylabel("breaths per minute")
+        ax[3].step(starts, [m["tidal_volume_l"] for m in measured], where="post")
+        ax[3].set_ylabel("tidal volume [L]")
+        ax[3].set_xlabel("time [s]")
+        spans = [(e.kind, e.time_s, e.time_s + (e.duration_s or 0.0) if e.kind != "keys" else e.end_s) for e in events]
+        for b in score.breaths:   # a sigh or gasp lasts its breath
+            if b.kind in ("sigh", "gasp"):
+                spans.append((b.kind, b.start_s, b.start_s + b.duration_s))
+        spans = [sp for sp in spans if sp[0] not in ("sigh", "gasp") or sp[2] > sp[1]]
+        spans += [("speech", c.start_s, c.end_s) for c in cues]
+        for kind, a, b in spans:
+            for axis in ax:
+                axis.axvspan(a, max(b, a + 0.1), color=SPAN_COLOURS[kind], alpha=0.18, linewidth=0)
+        kinds = sorted({kind for kind, _, _ in spans}, key=list(SPAN_COLOURS).index)
+        handles = [Patch(color=SPAN_COLOURS[k], alpha=0.35, label=k.replace("_", " ")) for k in kinds]
+        ax[0].legend(handles=ax[0].get_legend_handles_labels()[0] + handles, loc="upper right", fontsize=8,
+                     ncol=2)
+        if shown is not None:
+            for a in ax:
+                a.axvline(float(shown), color="0.4", linestyle="--", linewidth=0.8)
+            ax[3].annotate("character_breath.png", (float(shown), 0.02), xycoords=("data", "axes fraction"),
+                           xytext=(3, 0), textcoords="offset points", fontsize=8, color="0.3")
+        ax[0].set_xlim(0.0, float(times[-1]))
+        figure.savefig(path, format="png", dpi=FIGURE_DPI, metadata=PNG_METADATA)
+
+
 def write_preview(applied, path: Path, scale: float = 1.0) -> None:
     """preview.gif: the character front and side in its colours, every mesh, playing its motion while it
     breathes, the first few seconds at a few frames per second.

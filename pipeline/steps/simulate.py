@@ -1,5 +1,8 @@
 """The ``simulate`` stage: a breath style on the torso → recording.npz, metrics.json, volume.png, ribs.png.
 
+A breath score (a shot, ``sim.score.BreathScore``) also writes breath_score.json, and its metrics
+measure each of its breaths (``sim.measure.score_metrics``).
+
 metrics.json holds no wall-clock figures (the same inputs give the same bytes); the stage's time
 and real-time factor are in the log line and the console's target table.
 
@@ -12,7 +15,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Mapping
 
-from tidal.pipeline.files import METRICS_FILE, RECORDING_FILE, RIBS_PLOT_FILE, VOLUME_PLOT_FILE
+from tidal.pipeline.files import BREATH_SCORE_FILE, METRICS_FILE, RECORDING_FILE, RIBS_PLOT_FILE, VOLUME_PLOT_FILE
 from tidal.pipeline.logs import stage_logger
 from tidal.pipeline.outputs import OutputDir
 from tidal.pipeline.plots import plot_ribs, plot_volume
@@ -22,9 +25,12 @@ from tidal.sim.measure import (
     BASELINE_FPS,
     BASELINE_SECONDS_BREATHS,
     compute_metrics,
+    score_metrics,
+    score_target_rows,
     target_rows,
     without_timings,
 )
+from tidal.sim.score import BreathScore
 from tidal.sim.simulate import simulate
 
 # RunConfig for the hints only: the stage graph imports every exporter (to list the export's files),
@@ -44,6 +50,9 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
     model = build_torso(config.anatomy)
     started = time.perf_counter()
     recording = simulate(model, style, config.seconds, fps=config.fps, warmup_s=config.warmup, progress=progress)
+    if isinstance(style, BreathScore):
+        _score_outputs(style, recording, model, started, out)
+        return
     # wall_seconds and the real-time factor time the stepping loop alone (what the model costs);
     # the whole stage, model building and kernel loading included, is total_wall_seconds.
     metrics = compute_metrics(recording, model, style)
@@ -64,3 +73,20 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
     log.info(f"{style.name}: {metrics['sim_seconds']:.1f} s simulated in {metrics['wall_seconds']:.1f} s "
              f"({metrics['real_time_factor']:.2f}x real time)")
     log.info(format_target_table([(r["quantity"], r["measured"], r["target"], r["met"]) for r in metrics["targets"]]))
+
+
+def _score_outputs(score: BreathScore, recording, model, started: float, out: OutputDir) -> None:
+    """A shot's outputs: its recording, ``breath_score.json``, each breath measured (metrics.json)
+    and the gut's volume judged."""
+    metrics = score_metrics(recording, model, score)
+    metrics["total_wall_seconds"] = time.perf_counter() - started
+    metrics["targets"] = [{"quantity": q, "measured": m, "target": t, "met": ok}
+                          for q, m, t, ok in score_target_rows(metrics)]
+    recording.save_npz(out.path(RECORDING_FILE))
+    out.write_json(BREATH_SCORE_FILE, score.to_mapping())
+    out.write_json(METRICS_FILE, without_timings(metrics))
+    plot_volume({score.name: recording}, out.path(VOLUME_PLOT_FILE))
+    plot_ribs(recording, out.path(RIBS_PLOT_FILE))
+    log.info(f"{score.name}: {len(score.breaths)} breaths, {metrics['sim_seconds']:.1f} s simulated in "
+             f"{metrics['wall_seconds']:.1f} s ({metrics['real_time_factor']:.2f}x real time)")
+    log.info(format_target_table(score_target_rows(metrics)))
