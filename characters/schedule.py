@@ -19,14 +19,14 @@ Three steps turn a motion into breath:
    lactate threshold further slow components appear, which are not modelled).
 3. :func:`schedule` turns the demand into a blend of breath styles, each simulated at its own level
    (``casual`` 0, ``walk`` 1, ``run`` 2; :data:`AUTO_STYLES`). The weights are piecewise linear in the
-   demand between neighbouring levels and sum to 1. Each style keeps a continuous breath phase,
-   advancing by dt / period every frame, so a change of blend never makes the offsets jump.
-   :func:`blended_weights` samples each style's clip at its own phase, scales it by the style's weight
-   and concatenates the styles' blend-shape weights. The map of a clip onto a character is linear, so
-   blending the weights blends the offsets.
+   demand between neighbouring levels and sum to 1. Every style follows one continuous breath phase
+   advancing at the blended rate (``shared_phase``, the default), so blended styles inhale together,
+   one rhythm, rather than beating against each other, and a change of blend never makes the offsets
+   jump. :func:`blended_weights` samples each style's clip at the phase, scales it by the style's
+   weight and concatenates the styles' blend-shape weights. The map of a clip onto a character is
+   linear, so blending the weights blends the offsets.
 
-Optionally (``shared_phase=True``) every style follows one phase advancing at the blended rate instead.
-Styles at different rates then inhale together rather than beating against each other while blended.
+With ``shared_phase=False`` each style keeps its own phase at its own period instead.
 
 The levels' anchor speeds (:data:`ROOT_SPEED_POINTS`, :data:`LIMB_SPEED_POINTS`) are approximate.
 Walking at 1.5 m/s and running at 3 m/s are typical brisk-walk and easy-run speeds. The limb speeds were
@@ -348,7 +348,7 @@ class BreathSchedule:
     style_levels: np.ndarray
     style_periods_s: np.ndarray
     style_tidal_volumes_l: np.ndarray
-    shared_phase: bool = False
+    shared_phase: bool = True
 
     @property
     def frame_count(self) -> int:
@@ -417,7 +417,7 @@ def style_weights(demand: np.ndarray, levels: Sequence[float]) -> np.ndarray:
 
 
 def schedule(demand: np.ndarray, styles: Sequence[Any], fps: float, *, levels: np.ndarray | None = None,
-             shared_phase: bool = False, start_phase: float = 0.0) -> BreathSchedule:
+             shared_phase: bool = True, start_phase: float = 0.0) -> BreathSchedule:
     """The blend of breath styles and their phases for every output frame.
 
     Parameters
@@ -432,8 +432,8 @@ def schedule(demand: np.ndarray, styles: Sequence[Any], fps: float, *, levels: n
     levels : (T,) float or None
         The exertion level to record alongside (:func:`activity`); None: the demand.
     shared_phase : bool
-        False (default): style i's phase is ``start_phase + k dt / period_i`` (mod 1), advancing by
-        exactly dt / period_i every frame whatever the weights. True: every style follows one phase
+        False: style i's phase is ``start_phase + k dt / period_i`` (mod 1), advancing by
+        exactly dt / period_i every frame whatever the weights. True (default): every style follows one phase
         that advances by ``dt * rate_bpm / 60`` (the blended rate of the frame), so blended styles
         inhale together; it too never jumps.
     start_phase : float
@@ -539,7 +539,7 @@ def blended_shape_names(clips: Sequence[Any], breath: BreathSchedule) -> tuple[s
                  for k in range(np.asarray(clip.weights).shape[1]))
 
 
-def breath_schedule(motion: Motion, fps: float, styles: Sequence[Any], *, shared_phase: bool = False,
+def breath_schedule(motion: Motion, fps: float, styles: Sequence[Any], *, shared_phase: bool = True,
                     initial: float | None = None) -> BreathSchedule:
     """:func:`activity`, :func:`ventilation_demand` and :func:`schedule` in one call.
 

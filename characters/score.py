@@ -73,6 +73,10 @@ SPEECH_MIN_INHALE_S = 0.2    #: [s] the shortest: a gap shorter than this takes 
 SPEECH_INHALE_SHARE = 0.2
 SPEECH_GAP_S = 2.0           #: [s] a pause up to this long between phrases is spent exhaling, not breathing
 SPEECH_MIN_EXHALE_S = 0.8    #: [s] the shortest exhale of a breath squeezed in before a phrase
+#: a phrase's exhale is controlled: the inspiratory muscles let go linearly through it (``ScoreBreath.exhale_control``)
+SPEECH_EXHALE_CONTROL = 1.0
+#: a sigh's or gasp's diaphragm comes on over this fraction of its inhale (``ScoreBreath.onset``), not at once
+DEEP_ONSET = 0.8
 #: a phrase's inhale depth (deficits times casual's) for a phrase of this length [s], linear between
 SPEECH_DEPTH_POINTS = ((1.0, 0.8), (5.0, 1.6))
 #: the deepest drive a deficit may reach: ratios stay above this (the torso's checked range)
@@ -259,10 +263,12 @@ def _check_depth(breath: ScoreBreath, key: Event) -> None:
                                                                   f"(contraction ratios >= {MIN_RATIO:g})", key.depth)
 
 
-def _timed(breath: ScoreBreath, inhale_s: float, exhale_s: float, kind: str) -> ScoreBreath:
+def _timed(breath: ScoreBreath, inhale_s: float, exhale_s: float, kind: str, **shape: float) -> ScoreBreath:
+    """``breath`` with that inhale and exhale [s], made by ``kind``; ``shape``: its ``onset`` and
+    ``exhale_control``."""
     duration = inhale_s + exhale_s
     return ScoreBreath(**{**breath.to_mapping(), "duration_s": duration, "inhale_fraction": inhale_s / duration,
-                          "kind": kind})
+                          "kind": kind, **shape})
 
 
 def activity_breath(demand: float, presets: Sequence[tuple[BreathStyle, float]], start_s: float) -> ScoreBreath:
@@ -354,8 +360,7 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
             depth = float(np.interp(phrase, [x0, x1], [d0, d1]))
             exhale = max(exhale_end - (t + inhale), SPEECH_MIN_INHALE_S)
             breath = _timed(_deepened(ScoreBreath(**{**calm.to_mapping(), "start_s": t, "demand": demand_at(t)}),
-                                      depth), inhale, exhale,
-                            "speech")
+                                      depth), inhale, exhale, "speech", exhale_control=SPEECH_EXHALE_CONTROL)
             breaths.append(breath)
             t = breath.end_s
             continue
@@ -373,9 +378,9 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
             exhale = breath.duration_s - inhale
             if event.kind == "sigh":
                 breath = _timed(_deepened(breath, SIGH_DEPTH), inhale * SIGH_INHALE_FACTOR,
-                                exhale * SIGH_EXHALE_FACTOR, "sigh")
+                                exhale * SIGH_EXHALE_FACTOR, "sigh", onset=DEEP_ONSET)
             else:
-                breath = _timed(_deepened(breath, GASP_DEPTH), GASP_INHALE_S, exhale, "gasp")
+                breath = _timed(_deepened(breath, GASP_DEPTH), GASP_INHALE_S, exhale, "gasp", onset=DEEP_ONSET)
         # a breath that would run into the next phrase's inhale ends at it: its exhale shortened,
         # or, with no room for a breath, the one before waits at its exhale's end
         if cue_list and breath.start_s + breath.duration_s > cue_list[0].start_s - SPEECH_MAX_INHALE_S:

@@ -37,7 +37,8 @@ SIGH_RATIO = 2.0              #: a sigh's tidal volume against each of the three
 SPEECH_INHALE_SHARE = 0.20    #: a phrase's inhale, at most this share of its breath cycle
 INHALE_FLOW_L_S = 0.05        #: [L/s] inflow above this is an inhale
 PHRASE_ONSET_S = 0.15         #: [s] the muscles' release at a phrase's start (activation fall time)
-HOLD_EDGE_S = 0.5             #: [s] around a hold's ends, where a jump would show
+HOLD_EDGE_S = 0.05            #: [s] a hold's ends: the frame steps within this of them (a jump would show there)
+STEADY_ACTIVITY_S = 10.0      #: [s] a preset's level held this long is expected to settle
 
 
 def _row(check: str, measured: str, target: str, met: bool | None) -> dict[str, Any]:
@@ -71,7 +72,8 @@ def _exhale_cv(flow: np.ndarray, mask: np.ndarray) -> float:
 
 def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[str, float, float]] = (),
                 preset_volumes_l: Mapping[str, float] | None = None,
-                gut_volume_error_max: float | None = None) -> list[dict[str, Any]]:
+                gut_volume_error_max: float | None = None, events: Sequence[Any] = (),
+                activity_level: np.ndarray | None = None, fps: float | None = None) -> list[dict[str, Any]]:
     """The checks above on a shot's clip.
 
     Parameters
@@ -87,6 +89,13 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
         not judged.
     gut_volume_error_max : float, optional
         From the shot's simulation (``metrics.json``).
+    events : sequence of characters.score.Event
+        The holds judged are these (a breath waiting for a phrase holds too, and is not judged).
+    activity_level : (T,) float64, optional
+        The motion's activity at ``fps``: a preset's level held for :data:`STEADY_ACTIVITY_S`
+        whose breaths never settle at it is reported as not reached, with the demand it reached.
+    fps : float, optional
+        ``activity_level``'s rate [frames/s].
 
     Returns
     -------
@@ -101,6 +110,7 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
     busy += [(c.start_s, c.end_s) for c in cues]
 
     # ---- activity levels -------------------------------------------------------------------------
+    settled: set[str] = set()
     for name, level, rate in presets:
         steady = [m for m, b in zip(measured, score.breaths)
                   if b.kind == "breath" and b.hold_s == 0.0 and abs(b.demand - level) <= STEADY_DEMAND
@@ -119,6 +129,7 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
         run = max(runs, key=len)[1:]
         if len(run) < 2:
             continue
+        settled.add(name)
         start, stop = run[0]["start_s"], run[-1]["start_s"] + 60.0 / run[-1]["rate_bpm"]
         inside = (t >= start) & (t < stop)
         measured_rate = breath_rate_bpm(t[inside], lung[inside])
@@ -130,6 +141,8 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
         rows.append(_row(f"tidal volume at the {name} level", f"{volume:.3f} L",
                          f"{name}'s own ±{100 * VOLUME_TOLERANCE:g} %" + (f" ({reference:.3f} L)" if reference else ""),
                          None if reference is None else abs(volume / reference - 1.0) <= VOLUME_TOLERANCE))
+    if activity_level is not None and fps:
+        rows += _unsettled_rows(score, presets, settled, np.asarray(activity_level, dtype=np.float64), float(fps))
     rows.append(_recovery_row(score))
 
     # ---- holds, sighs ------------------------------------------------------------------------------
@@ -137,13 +150,14 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
     calm = _calm_mask(score, t)
     calm_steps = calm[:-1] & calm[1:]
     calm_change = float(changes[calm_steps].max()) if np.any(calm_steps) else float("nan")
+    asked = [e for e in events if e.kind in ("hold", "exhale_hold")]
     for m, b in zip(measured, score.breaths):
-        if b.hold_s <= 0:
+        if b.hold_s <= 0 or not any(b.start_s - 1e-9 <= e.time_s < b.end_s for e in asked):
             continue
         held_from = b.start_s + b.hold_phase * b.duration_s
         edges = np.zeros(changes.size, dtype=bool)
-        for edge in (held_from, held_from + b.hold_s):
-            edges |= np.abs(t[:-1] - edge) <= HOLD_EDGE_S
+        for edge in (held_from, held_from + b.hold_s):   # the frame steps across each end
+            edges |= (t[1:] >= edge - HOLD_EDGE_S) & (t[:-1] <= edge + HOLD_EDGE_S)
         jump = float(changes[edges].max()) if np.any(edges) else float("nan")
         drift = m.get("hold_drift", float("nan"))
         rows.append(_row(f"hold at {held_from:.2f} s for {b.hold_s:g} s: lung volume", f"{100 * drift:.2f} % drift",
@@ -180,29 +194,65 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
     return rows
 
 
+def _unsettled_rows(score, presets, settled: set[str], level: np.ndarray, fps: float) -> list[dict[str, Any]]:
+    """A row for each preset whose level the activity held for ``STEADY_ACTIVITY_S`` or more while
+    no breath settled at it: the demand's phase-2 lag (tens of seconds) had not caught up."""
+    rows = []
+    starts = np.array([b.start_s for b in score.breaths])
+    demands = np.array([b.demand for b in score.breaths])
+    for name, lv, rate in presets:
+        if name in settled:
+            continue
+        at = np.abs(level - lv) <= STEADY_DEMAND
+        if not np.any(at):
+            continue
+        edges = np.flatnonzero(np.diff(np.r_[0, at.astype(np.int8), 0]))
+        spans = [(a / fps, b / fps) for a, b in zip(edges[::2], edges[1::2])]
+        a, b = max(spans, key=lambda s: s[1] - s[0])
+        if b - a < STEADY_ACTIVITY_S:
+            continue
+        inside = (starts >= a) & (starts < b)
+        if not np.any(inside):
+            continue
+        nearest = demands[inside][np.argmin(np.abs(demands[inside] - lv))]
+        if abs(nearest - lv) <= STEADY_DEMAND:   # settled, but its breaths were the events' and the speech's
+            rows.append(_row(f"rate at the {name} level", "not judged: its settled breaths are events' and speech's",
+                             f"{rate:g} /min ±{100 * RATE_TOLERANCE:g} %", None))
+            continue
+        rates = [x.rate_bpm for x, i in zip(score.breaths, inside) if i]
+        rows.append(_row(f"rate at the {name} level", f"not settled: over {b - a:.0f} s at the {name} level the "
+                         f"demand reached {nearest:.2f} (of {lv:g}), the rate {rates[int(np.argmin(np.abs(np.array(rates) - rate)))]:.1f} /min",
+                         f"{rate:g} /min ±{100 * RATE_TOLERANCE:g} % once settled", False))
+    return rows
+
+
 def _recovery_row(score) -> dict[str, Any]:
-    """The rate's rise and return, 10 % to 90 % of the change each way, from the score's breaths."""
+    """The rate's rise and return over the same change: 10 % to 90 % of the way up from its start to
+    its peak, against 10 % to 90 % of the way back down from the peak (the demand's phase 2 falls
+    more slowly than it rises), from the activity's breaths of the score. Not back by the shot's
+    end: the time left is a lower bound, judged only when it already exceeds the rise."""
     starts = np.array([b.start_s for b in score.breaths if b.kind == "breath"])
     rates = np.array([b.rate_bpm for b in score.breaths if b.kind == "breath"])
-    check, target = "recovery after exertion", "the rate returns more slowly than it rose"
+    check, target = "recovery after exertion", "the rate returns (10-90 %) more slowly than it rose"
     if rates.size < 4:
         return _row(check, "too few breaths", target, None)
     peak = int(np.argmax(rates))
-    rise, fall = rates[peak] - rates[0], rates[peak] - rates[peak:].min()
-    if rise < 2.0 or fall < 0.5 * rise:
-        return _row(check, f"no rise and return of the rate (rise {rise:.1f} /min, return {fall:.1f} /min)", target, None)
-
-    def crossing(times, values, level, rising):
-        hit = np.flatnonzero(values >= level) if rising else np.flatnonzero(values <= level)
-        return float(times[hit[0]]) if hit.size else float("nan")
-
+    rise = rates[peak] - rates[0]
+    if rise < 2.0 or peak == rates.size - 1:
+        return _row(check, f"no rise and return of the rate (rise {rise:.1f} /min)", target, None)
     up_t, up_r = starts[:peak + 1], rates[:peak + 1]
-    rise_s = crossing(up_t, up_r, rates[0] + 0.9 * rise, True) - crossing(up_t, up_r, rates[0] + 0.1 * rise, True)
+    rise_s = float(up_t[up_r >= rates[0] + 0.9 * rise][0] - up_t[up_r >= rates[0] + 0.1 * rise][0])
     down_t, down_r = starts[peak:], rates[peak:]
-    fall_s = (crossing(down_t, down_r, rates[peak] - 0.9 * fall, False)
-              - crossing(down_t, down_r, rates[peak] - 0.1 * fall, False))
-    return _row(check, f"rose 10-90 % in {rise_s:.1f} s, returned 10-90 % in {fall_s:.1f} s", target,
-                bool(fall_s > rise_s))
+    began = down_t[down_r <= rates[peak] - 0.1 * rise]
+    back = down_t[down_r <= rates[peak] - 0.9 * rise]
+    if not began.size:
+        return _row(check, f"rose in {rise_s:.1f} s; no return within the shot", target, None)
+    if back.size:
+        fall_s = float(back[0] - began[0])
+        return _row(check, f"rose in {rise_s:.1f} s, returned in {fall_s:.1f} s", target, bool(fall_s > rise_s))
+    fall_s = float(score.duration_s - began[0])
+    return _row(check, f"rose in {rise_s:.1f} s; not back within the {fall_s:.1f} s left", target,
+                True if fall_s > rise_s else None)
 
 
 def _speech_rows(score, cues, t: np.ndarray, flow: np.ndarray, calm: np.ndarray) -> list[dict[str, Any]]:

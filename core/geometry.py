@@ -125,3 +125,26 @@ def icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
         faces = [f for a, b, c in faces for f in ((a, mid(a, b), mid(a, c)), (b, mid(b, c), mid(a, b)),
                                                   (c, mid(a, c), mid(b, c)), (mid(a, b), mid(b, c), mid(a, c)))]
     return np.array(v), np.array(faces, dtype=np.int64)
+
+
+def rotate_each(frames: np.ndarray, vectors: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """``frames[v] @ vectors[..., v, :]`` for every vertex v (or with each frame transposed).
+
+    Nine whole-array products, summed in the order an einsum sums them: a shot's clip holds
+    millions of vectors, and einsum's loop over them is several times slower.
+
+    Parameters
+    ----------
+    frames : (V, 3, 3) float64
+    vectors : (..., V, 3) float64
+    transpose : bool
+
+    Returns
+    -------
+    (..., V, 3) float64
+    """
+    out = np.empty(np.broadcast_shapes(vectors.shape, vectors.shape[:-2] + (frames.shape[0], 3)))
+    for i in range(3):
+        row = [frames[:, j, i] if transpose else frames[:, i, j] for j in range(3)]
+        out[..., i] = row[0] * vectors[..., 0] + row[1] * vectors[..., 1] + row[2] * vectors[..., 2]
+    return out

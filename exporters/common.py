@@ -171,7 +171,8 @@ def _check_storable(clip: CheckedClip) -> None:
 
 def _within(field: str, values: np.ndarray, limit: float) -> None:
     """InputError unless every |value| of the finite ``values`` is at most ``limit``."""
-    peak = float(np.max(np.abs(values))) if values.size else 0.0
+    # the two extremes, not |values| (a temporary of the array's size: a shot's clip is hundreds of MB)
+    peak = max(float(np.max(values)), -float(np.min(values))) if values.size else 0.0
     if peak > limit:
         raise InputError(field, f"lie within ±{limit:g} (the largest half float, as the VAT textures store it)", peak)
 

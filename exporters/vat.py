@@ -44,7 +44,7 @@ import numpy as np
 
 from tidal.core import validate as val
 from tidal.core.errors import InputError
-from tidal.core.geometry import unit_vectors
+from tidal.core.geometry import rotate_each, unit_vectors
 from tidal.core.limits import MAX_TEXTURE_SIZE  # texels a side: the largest texture every target engine loads
 from tidal.exporters import VAT_FILES
 from tidal.exporters.common import check_clip
@@ -220,7 +220,7 @@ def frame_normals(clip, space: str = "object") -> np.ndarray:
     """
     normals = unit_vectors(np.asarray(clip.rest_normals, dtype=np.float64)[None] + np.asarray(clip.normal_offsets))
     if space == "tangent":
-        normals = np.einsum("vij,fvj->fvi", np.asarray(clip.tangent_frames, dtype=np.float64), normals)
+        normals = rotate_each(np.asarray(clip.tangent_frames, dtype=np.float64), normals)
     return normals
 
 
@@ -258,8 +258,8 @@ def vat_textures(clip, *, space: str = "object", max_width: int = DEFAULT_MAX_WI
 
 
 def _bounds(texture: np.ndarray, layout: VatLayout) -> tuple[list[float], list[float]]:
-    used = texture.reshape(layout.frame_count, -1, 4)[:, :layout.vertex_count, :3].astype(np.float64)
-    return used.min(axis=(0, 1)).tolist(), used.max(axis=(0, 1)).tolist()
+    used = texture.reshape(layout.frame_count, -1, 4)[:, :layout.vertex_count, :3]   # half floats: exact extremes
+    return (used.min(axis=(0, 1)).astype(np.float64).tolist(), used.max(axis=(0, 1)).astype(np.float64).tolist())
 
 
 def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarray) -> dict:
@@ -298,7 +298,8 @@ def vat_metadata(clip, layout: VatLayout, space: str, offsets_texture: np.ndarra
         "format": VAT_FORMAT,
         "space": space,
         "rest": REST_POSE,
-        "loop": not ranges,   # a library's texture is several loops
+        # a library's texture is several loops; a shot's clip plays once
+        "loop": not ranges and not (isinstance(clip.meta, Mapping) and clip.meta.get("looping", True) is False),
         "fps": float(clip.fps),
         "period_s": float(clip.period_s),
         "units": "m",

@@ -56,6 +56,8 @@ FLAG_OF_FIELD = {"scenario": "--scenario", "workers": "--workers", "preset": "--
                  "joint_map": "--joint-map", "breath": "--breath", "motion_units": "--motion-units",
                  "preview_scale": "--preview-scale", "animation": "--animation", "events": "--events",
                  "speech": "--speech"}
+#: files whose errors name a part of them after the argument (``events event[3] (sigh at 12 s)``)
+FLAG_OF_PREFIX = {"events": "--events", "speech": "--speech"}
 
 
 
@@ -94,6 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_ENVIRONMENT, str(err))
     except InputError as err:
         flag = FLAG_OF_FIELD.get(err.field)
+        head = err.field.split(" ", 1)[0]
+        if flag is None and head in FLAG_OF_PREFIX:   # an event or a cue of the file: --events event[3] ...
+            flag = FLAG_OF_PREFIX[head] + err.field[len(head):]
         return _fail(EXIT_BAD_INPUT, str(err.renamed(flag) if flag else err))
     except SimulationDiverged as err:
         message = str(err)

@@ -242,7 +242,8 @@ def phase_depth(phase: np.ndarray, inhale_fraction: np.ndarray | float) -> np.nd
 
 def channel_signals(inhaling: np.ndarray, depth: np.ndarray, diaphragm_r, intercostal_r_mean, intercostal_r_amplitude,
                     rectus_r=None, rectus_drive=1.0, *, diaphragm_waveform: str = "step",
-                    intercostal_waveform: str = "sine") -> tuple[np.ndarray, np.ndarray]:
+                    intercostal_waveform: str = "sine",
+                    diaphragm_activation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Every channel's activation a and contraction ratio r from where each time is in its breath.
 
     Parameters
@@ -258,6 +259,9 @@ def channel_signals(inhaling: np.ndarray, depth: np.ndarray, diaphragm_r, interc
         Its activation while exhaling, in [0, 1].
     diaphragm_waveform, intercostal_waveform : str
         One of ``WAVEFORMS``.
+    diaphragm_activation : (S,) float64 or None
+        A step diaphragm's activation, in [0, 1], instead of ``inhaling`` (a score's shaped
+        breaths: a gradual onset, a controlled release).
 
     Returns
     -------
@@ -267,7 +271,7 @@ def channel_signals(inhaling: np.ndarray, depth: np.ndarray, diaphragm_r, interc
     a = np.zeros((n, CHANNEL_COUNT))
     r = np.ones((n, CHANNEL_COUNT))
     if diaphragm_waveform == "step":
-        a[:, CHANNEL_DIAPHRAGM] = inhaling
+        a[:, CHANNEL_DIAPHRAGM] = inhaling if diaphragm_activation is None else diaphragm_activation
         r[:, CHANNEL_DIAPHRAGM] = diaphragm_r
     else:
         a[:, CHANNEL_DIAPHRAGM] = 1.0

@@ -30,9 +30,37 @@ import numpy as np
 
 from tidal.core.errors import InputError
 
-from .control import R_MAX, R_MIN_OPEN, BreathStyle, channel_signals, phase_depth
+from .control import (
+    CHANNEL_INNER_INTERCOSTAL,
+    CHANNEL_OUTER_INTERCOSTAL,
+    CHANNEL_RECTUS,
+    R_MAX,
+    R_MIN_OPEN,
+    BreathStyle,
+    channel_signals,
+    phase_depth,
+)
 
 SCORE_FORMAT = "tidal.breath_score/1"
+#: A controlled exhale (speech): the diaphragm's command drops to this fraction of the activation
+#: its inhale reached, then falls linearly to 0 over the exhale; the intercostals return as
+#: (1 - x) ** INTERCOSTAL_RELEASE_POWER (x: 0 -> 1 over the exhale) instead of along the cosine.
+#: Calibrated on the torso for five phrases of 2-5 s after 0.6-s inhales: no inflow after a
+#: phrase's first 0.15 s, and an outflow whose coefficient of variation is 0.20 against calm
+#: breathing's 0.45 (a command held higher keeps the lungs inflating into the phrase, the soft
+#: torso lagging the drive; the relaxed exhale's recoil gives 0.54).
+RELEASE_FRACTION = 0.2
+INTERCOSTAL_RELEASE_POWER = 1.6
+#: A hold (the muscles' activation rises slowly, tau 3 s, and falls fast, 0.15 s, and the lungs lag
+#: the drive): in the inhale the diaphragm's command is this fraction of the activation reached
+#: (at full command the slow rise would go on inflating the lungs); in the exhale the intercostals
+#: stand where the breath was HOLD_LAG_S [s] before and the diaphragm's command is the activation
+#: left; after it the commands return to the breath's over HOLD_EASE_S [s]. Calibrated on the
+#: torso (casual, 4-s holds): 0.2 % drift holding mid-inhale, 0.5-1.7 % late in the exhale, 1.0 %
+#: at its end; early in a relaxed exhale (0.6 s in) 3.3 %, the diaphragm already let go.
+HOLD_FRACTION = 0.5
+HOLD_LAG_S = 0.4
+HOLD_EASE_S = 0.6
 #: what made a breath: the motion's activity, an event or a phrase of speech
 KINDS = ("breath", "sigh", "gasp", "speech")
 
@@ -66,6 +94,14 @@ class ScoreBreath:
     demand : float
         The ventilation demand it was made for, in level units (0 rest, 1 walking, 2 running; a
         style's breath: 0).
+    onset : float
+        Of the inhale, in [0, 1): the diaphragm's activation rises linearly over this fraction of
+        it (0: a step, the paper's and every style's). A deep breath's full drive switched on at
+        once snaps the front of the gut outward (measured: 3 mm in one 60-Hz frame for a sigh).
+    exhale_control : float
+        In [0, 1]: 0 a relaxed exhale (the diaphragm off at once, the intercostals back along
+        the cosine), 1 a controlled one (both let go linearly over the exhale, as in speech,
+        where the inspiratory muscles brake the recoil for a steady flow), or between.
     """
 
     start_s: float
@@ -80,6 +116,8 @@ class ScoreBreath:
     hold_s: float = 0.0
     kind: str = "breath"
     demand: float = 0.0
+    onset: float = 0.0
+    exhale_control: float = 0.0
 
     @property
     def end_s(self) -> float:
@@ -131,6 +169,7 @@ def blend_breaths(a: ScoreBreath, b: ScoreBreath, w: float) -> ScoreBreath:
     else:
         rectus_r = b.rectus_r if b.rectus_drive > 0.0 else a.rectus_r
     return ScoreBreath(start_s=a.start_s, duration_s=60.0 / rate, demand=mix(a.demand, b.demand),
+                       onset=mix(a.onset, b.onset), exhale_control=mix(a.exhale_control, b.exhale_control),
                        inhale_fraction=mix(a.inhale_fraction, b.inhale_fraction),
                        diaphragm_r=mix(a.diaphragm_r, b.diaphragm_r),
                        intercostal_r_mean=mix(a.intercostal_r_mean, b.intercostal_r_mean),
@@ -160,7 +199,8 @@ class BreathScore:
         for i, b in enumerate(self.breaths):
             where = f"score breath {i} at {b.start_s:.3f} s"
             values = (b.start_s, b.duration_s, b.inhale_fraction, b.diaphragm_r, b.intercostal_r_mean,
-                      b.intercostal_r_amplitude, b.rectus_r, b.rectus_drive, b.hold_phase, b.hold_s, b.demand)
+                      b.intercostal_r_amplitude, b.rectus_r, b.rectus_drive, b.hold_phase, b.hold_s, b.demand,
+                      b.onset, b.exhale_control)
             if not all(math.isfinite(x) for x in values):
                 raise InputError(where, "have finite parameters", values)
             if abs(b.start_s - expected) > 1e-6:
@@ -176,6 +216,9 @@ class BreathScore:
             if not 0.0 <= b.rectus_drive <= 1.0 or not 0.0 <= b.hold_phase <= 1.0 or b.hold_s < 0.0:
                 raise InputError(where, "have its rectus drive and hold phase in [0, 1] and a hold >= 0 s",
                                  (b.rectus_drive, b.hold_phase, b.hold_s))
+            if not 0.0 <= b.onset < 1.0 or not 0.0 <= b.exhale_control <= 1.0:
+                raise InputError(where, "have its onset in [0, 1) and its exhale control in [0, 1]",
+                                 (b.onset, b.exhale_control))
             if b.kind not in KINDS:
                 raise InputError(where, "be of a kind among " + ", ".join(KINDS), b.kind)
             expected = b.end_s
@@ -199,7 +242,7 @@ class BreathScore:
     def _columns(self) -> dict[str, np.ndarray]:
         """Each breath parameter as a (B,) array (made once: the simulation asks for every block of steps)."""
         names = ("duration_s", "inhale_fraction", "diaphragm_r", "intercostal_r_mean", "intercostal_r_amplitude",
-                 "rectus_r", "rectus_drive", "hold_phase", "hold_s")
+                 "rectus_r", "rectus_drive", "hold_phase", "hold_s", "onset", "exhale_control")
         return {n: np.array([getattr(b, n) for b in self.breaths]) for n in names}
 
     def breath_index(self, t: np.ndarray) -> np.ndarray:
@@ -216,22 +259,45 @@ class BreathScore:
 
     def _phase(self, t: np.ndarray, k: np.ndarray) -> np.ndarray:
         """:meth:`breath_phase` of times ``t`` in breaths ``k``."""
+        return self._phase_and_holding(t, k)[0]
+
+    def _phase_and_holding(self, t: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`breath_phase` of times ``t`` in breaths ``k``, whether each is in a hold, and the
+        time since its breath's hold ended [s] (inf before it, or without one)."""
         duration, hold = self._columns["duration_s"][k], self._columns["hold_s"][k]
         local = t - self.starts[k]
         total = duration + hold
         local = np.maximum(np.where(local >= total, np.mod(local, total), local), 0.0)
         held_from = self._columns["hold_phase"][k] * duration
+        holding = (hold > 0.0) & (local >= held_from) & (local < held_from + hold)
+        after = np.where((hold > 0.0) & (local >= held_from + hold), local - held_from - hold, np.inf)
         active = np.where(local < held_from, local, np.where(local < held_from + hold, held_from, local - hold))
-        return np.minimum(active / duration, np.nextafter(1.0, 0.0))
+        return np.minimum(active / duration, np.nextafter(1.0, 0.0)), holding, after
 
-    def signals(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def signals(self, t: np.ndarray, activation_rise_s: float | None = None,
+                activation_fall_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Activation a and contraction ratio r of every channel at times ``t``, as
         :meth:`BreathStyle.signals` gives them for a style.
+
+        A breath with neither an ``onset``, an ``exhale_control`` nor a hold gives its style's
+        signals bit for bit. With the muscles' activation time constants (the simulation's), the
+        commands also allow for how slowly activation rises and how fast it falls:
+
+        - a controlled exhale's diaphragm command starts at :data:`RELEASE_FRACTION` of the
+          activation its inhale reached (``1 - exp(-T / rise)`` for an inhale of T on full
+          command, an onset ramp counted half) and falls linearly to 0;
+        - in a hold, the diaphragm's command is the activation there (in the inhale,
+          :data:`HOLD_FRACTION` of it; the lungs lag the drive), and in the exhale the
+          intercostals stand where the breath was :data:`HOLD_LAG_S` before; after the hold the
+          commands return to the breath's over :data:`HOLD_EASE_S`, smoothly.
 
         Parameters
         ----------
         t : (S,) float64 [s]
             Any shape; flattened.
+        activation_rise_s, activation_fall_s : float [s] or None
+            The muscles' activation time constants; None: the commands above from full command,
+            and holds that only stand the signals still.
 
         Returns
         -------
@@ -243,11 +309,91 @@ class BreathScore:
         t = np.asarray(t, dtype=np.float64).reshape(-1)
         k = self.breath_index(t)
         c = {n: v[k] for n, v in self._columns.items()}
-        p = self._phase(t, k)
-        inhaling = p < c["inhale_fraction"]
-        return channel_signals(inhaling, phase_depth(p, c["inhale_fraction"]), c["diaphragm_r"],
-                               c["intercostal_r_mean"], c["intercostal_r_amplitude"], c["rectus_r"],
-                               c["rectus_drive"])
+        p, holding, after = self._phase_and_holding(t, k)
+        fi = c["inhale_fraction"]
+        inhaling = p < fi
+        dynamics = (activation_rise_s is not None and activation_rise_s > 0 and activation_fall_s is not None
+                    and activation_fall_s > 0)
+        shaped = (c["onset"] > 0.0) | (c["exhale_control"] > 0.0)
+        if dynamics:
+            shaped = shaped | (c["hold_s"] > 0.0)
+        diaphragm = None
+        depth = phase_depth(p, fi)
+        if np.any(shaped):   # only a shaped breath's times change: a style's breaths stay bit for bit
+            rise = activation_rise_s if dynamics else None
+            command, shape = self._command(c, p, rise), self._depth(c, p)
+            if dynamics:
+                p_hold = c["hold_phase"]
+                hold_command, hold_depth = self._command(c, p_hold, rise), self._depth(c, p_hold)
+                in_inhale = p_hold < fi
+                on_s = c["duration_s"] * np.minimum(p_hold, fi) * (1.0 - 0.5 * np.minimum(
+                    c["onset"] * fi / np.maximum(np.minimum(p_hold, fi), 1e-300), 1.0))
+                reached = 1.0 - np.exp(-on_s / activation_rise_s)
+                since = c["duration_s"] * np.maximum(p_hold - fi, 0.0)
+                left = (1.0 - c["exhale_control"]) * reached * np.exp(-since / activation_fall_s) + hold_command
+                hold_command = np.where(in_inhale, HOLD_FRACTION * reached, np.where(p_hold < 1.0, left, hold_command))
+                back = np.maximum(p_hold - HOLD_LAG_S / c["duration_s"], fi)
+                hold_depth = np.where(in_inhale | (p_hold >= 1.0), hold_depth, self._depth(c, back))
+                w = np.where(holding, 0.0, np.where(np.isfinite(after), np.clip(after / HOLD_EASE_S, 0.0, 1.0), 1.0))
+                w = w * w * (3.0 - 2.0 * w)   # smoothstep: no kink where the hold ends or the ease does
+                command = (1.0 - w) * hold_command + w * command
+                shape = (1.0 - w) * hold_depth + w * shape
+            diaphragm = np.where(shaped, command, inhaling.astype(np.float64))
+            depth = np.where(shaped, shape, depth)
+        a, r = channel_signals(inhaling, depth, c["diaphragm_r"], c["intercostal_r_mean"],
+                               c["intercostal_r_amplitude"], c["rectus_r"], c["rectus_drive"],
+                               diaphragm_activation=diaphragm)
+        # The intercostals' ratios where a breath ends (its swing back at +1) and where the next one
+        # starts differ when their drives do: the step is spread over the next inhale, fading as it
+        # deepens, so the ratio (which no activation filter smooths) never jumps. Equal breaths
+        # back to back add exactly 0.
+        step_outer, step_inner = self._intercostal_steps
+        fade = np.where(inhaling, 1.0 - depth, 0.0)
+        r[:, CHANNEL_OUTER_INTERCOSTAL] += step_outer[k] * fade
+        r[:, CHANNEL_INNER_INTERCOSTAL] += step_inner[k] * fade
+        # The rectus's activation left from the exhale before decays through the inhale (its command
+        # is off): its ratio stays the one it exhaled with, and changes where this breath's own
+        # exhale starts (a ratio switched under a still-active muscle jerks the belly).
+        r[:, CHANNEL_RECTUS] = np.where(inhaling, self._previous_rectus_r[k], r[:, CHANNEL_RECTUS])
+        return a, r
+
+    @functools.cached_property
+    def _previous_rectus_r(self) -> np.ndarray:
+        """(B,) the rectus's ratio in the breath before each breath (its own for the first)."""
+        ratio = self._columns["rectus_r"]
+        return np.r_[ratio[:1], ratio[:-1]]
+
+    @functools.cached_property
+    def _intercostal_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B,) each: the outer and inner intercostals' ratio at the end of the breath before each
+        breath minus at its start (0 for the first)."""
+        mean, amplitude = self._columns["intercostal_r_mean"], self._columns["intercostal_r_amplitude"]
+        outer, inner = mean + amplitude, mean - amplitude
+        return np.r_[0.0, outer[:-1] - outer[1:]], np.r_[0.0, inner[:-1] - inner[1:]]
+
+    @staticmethod
+    def _command(c: Mapping[str, np.ndarray], p: np.ndarray, rise_s: float | None) -> np.ndarray:
+        """The diaphragm's command at phases ``p`` of breaths with parameters ``c``: its onset ramp
+        while inhaling (1 without one), then 0, or a controlled exhale's linear release."""
+        fi, onset, control = c["inhale_fraction"], c["onset"], c["exhale_control"]
+        inhaling = p < fi
+        inhaled = np.where(inhaling, p / fi, 1.0)                        # 0 -> 1 over the inhale
+        exhaled = np.where(inhaling, 0.0, (p - fi) / (1.0 - fi))         # 0 -> 1 over the exhale
+        rising = np.where(onset > 0.0, np.minimum(inhaled / np.maximum(onset, 1e-300), 1.0), 1.0)
+        reached = 1.0
+        if rise_s is not None:
+            reached = 1.0 - np.exp(-c["duration_s"] * fi * (1.0 - 0.5 * onset) / rise_s)
+        return np.where(inhaling, rising, control * RELEASE_FRACTION * reached * (1.0 - exhaled))
+
+    @staticmethod
+    def _depth(c: Mapping[str, np.ndarray], p: np.ndarray) -> np.ndarray:
+        """The intercostals' swing (0 -> 1 -> 0, :func:`phase_depth`) at phases ``p``: along the
+        cosine, or in a controlled exhale as ``(1 - x) ** INTERCOSTAL_RELEASE_POWER``."""
+        fi, control = c["inhale_fraction"], c["exhale_control"]
+        depth = phase_depth(p, fi)
+        exhaled = np.where(p < fi, 0.0, (p - fi) / (1.0 - fi))
+        controlled = (1.0 - control) * depth + control * (1.0 - exhaled) ** INTERCOSTAL_RELEASE_POWER
+        return np.where((p < fi) | (control == 0.0), depth, controlled)
 
     def to_mapping(self) -> dict[str, Any]:
         """The score as JSON values (``breath_score.json``)."""

@@ -471,7 +471,10 @@ class StepSignals:
             raise ValueError(f"step must be in [{self.start}, {self.steps}), got {n}")
         while n >= self.stop:   # the blocks in order: each filter starts where the last one ended
             self.start, self.stop = self.stop, min(self.stop + self.block, self.steps)
-            u, contraction = self.style.signals(np.arange(self.start, self.stop) * self.dt)
+            times = np.arange(self.start, self.stop) * self.dt
+            # a score's controlled exhales start from the activation its inhale reached (the rise's own)
+            u, contraction = (self.style.signals(times, activation_rise_s=self.rise_s, activation_fall_s=self.fall_s)
+                              if isinstance(self.style, BreathScore) else self.style.signals(times))
             activation = (first_order_activation(u, self.dt, self.rise_s, self.fall_s, state=self._state)
                           if self.filtered else u)
             self._block = Signals(activation, contraction)

@@ -75,6 +75,33 @@ def _first_count_within(residual: np.ndarray, weights: np.ndarray, vectors: np.n
     return vectors.shape[0]
 
 
+#: from this many frames on (a shot's clip, not a loop's), the right singular vectors come from the
+#: frames' Gram matrix: its eigendecomposition is several times cheaper than the SVD of the offsets
+#: (1,900 frames x 7,800 coordinates: 2 s against 7 s), and exact enough for every component a
+#: basis within a tenth of a millimetre uses (their singular values stay above GRAM_RELATIVE_CUTOFF
+#: of the largest); the scan below measures the real error either way
+GRAM_MIN_FRAMES = 512
+GRAM_RELATIVE_CUTOFF = 1e-6
+
+
+def _gram_right_vectors(matrix: np.ndarray) -> np.ndarray | None:
+    """(R, 3V) orthonormal right singular vectors of ``matrix`` (n, 3V), by decreasing singular value,
+    from the eigenvectors of ``matrix @ matrix.T``: those whose singular value is above
+    ``GRAM_RELATIVE_CUTOFF`` of the largest (None when the matrix is zero)."""
+    gram = matrix @ matrix.T
+    values, vectors = np.linalg.eigh(gram)
+    order = np.argsort(values)[::-1]
+    values, vectors = values[order], vectors[:, order]
+    if not values.size or values[0] <= 0.0:
+        return None
+    singular = np.sqrt(np.maximum(values, 0.0))
+    kept = singular > GRAM_RELATIVE_CUTOFF * singular[0]
+    right = (vectors[:, kept].T @ matrix) / singular[kept][:, None]
+    # one Gram-Schmidt pass (QR) cleans the rounding the division leaves in the small components
+    q, r = np.linalg.qr(right.T)
+    return (q * np.sign(np.diag(r))).T
+
+
 def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: int | None = None
               ) -> tuple[np.ndarray, np.ndarray, float]:
     """Uncentred PCA basis of ``offsets``.
@@ -117,7 +144,9 @@ def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: 
             k = val.check_integer("k", k, lo=1, hi=rank_limit)
 
     matrix = offsets.reshape(frame_count, 3 * vertex_count)
-    _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
+    right_vectors = _gram_right_vectors(matrix) if k is None and frame_count >= GRAM_MIN_FRAMES else None
+    if right_vectors is None:
+        _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
     right_vectors = _canonical_signs(right_vectors[:rank_limit])
     # Projections rather than U S: a zero frame gets exactly zero weights, and the weights are the
     # least-squares ones for the (orthonormal) basis as rounded.
@@ -128,6 +157,12 @@ def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: 
         # monotonically with K, so scan upward and stop at the first K within the bound.
         count = _first_count_within(matrix.copy(), np.ascontiguousarray(all_weights),
                                     np.ascontiguousarray(right_vectors), float(max_error_m))
+        if count == len(right_vectors) < rank_limit:   # the Gram vectors ran out first: the exact SVD's
+            _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
+            right_vectors = _canonical_signs(right_vectors[:rank_limit])
+            all_weights = matrix @ right_vectors.T
+            count = _first_count_within(matrix.copy(), np.ascontiguousarray(all_weights),
+                                        np.ascontiguousarray(right_vectors), float(max_error_m))
     else:
         count = int(k)
 

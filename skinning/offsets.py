@@ -28,6 +28,7 @@ from scipy.interpolate import CubicSpline
 
 from tidal.core import validate as val
 from tidal.core.errors import caller_error, invalid
+from tidal.core.geometry import rotate_each
 
 #: [s] Slack for comparing times that were computed two ways (t_start + T against the last sample
 #: time): far below a frame time, far above the rounding of sums of a few thousand frame steps.
@@ -465,7 +466,7 @@ def to_tangent_space(offsets: np.ndarray, frames: np.ndarray) -> np.ndarray:
     (..., V, 3) float64 [m]
     """
     frames, offsets = _check_frames(frames, offsets)
-    return np.einsum("vij,...vj->...vi", frames, offsets)
+    return rotate_each(frames, offsets)
 
 
 def from_tangent_space(tangent_offsets: np.ndarray, frames: np.ndarray) -> np.ndarray:
@@ -483,7 +484,8 @@ def from_tangent_space(tangent_offsets: np.ndarray, frames: np.ndarray) -> np.nd
     (..., V, 3) float64 [m]
     """
     frames, tangent_offsets = _check_frames(frames, tangent_offsets)
-    return np.einsum("vij,...vi->...vj", frames, tangent_offsets)
+    return rotate_each(frames, tangent_offsets, transpose=True)
+
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""``tidal apply --breath auto`` on real motion capture: the breath follows the activity.
+"""``tidal apply --breath loops`` on real motion capture: the blend of loops follows the activity.
 
 131_01.bvh stands, walks about five seconds and stands again: the rate starts at the calm one and
 climbs while walking, the climb lagging the onset; a jog (16_35) breathes faster and deeper than a
@@ -25,14 +25,14 @@ pytestmark = [pytest.mark.slow,
 
 @pytest.fixture(scope="module")
 def schedules(tmp_path_factory, auto_breath):
-    """Each motion applied with --breath auto into one folder (the three breath clips simulated once
+    """Each motion applied with --breath loops into one folder (the three breath clips simulated once
     a session, ``auto_breath``)."""
     out = {}
     root = tmp_path_factory.mktemp("auto")
     for name in ("131_01", "02_01", "16_35"):
         folder = root / name
         auto_breath(folder)
-        assert main(["apply", "--character", str(MAKEHUMAN), "--motion", str(CMU / f"{name}.bvh"),
+        assert main(["apply", "--character", str(MAKEHUMAN), "--motion", str(CMU / f"{name}.bvh"), "--breath", "loops",
                      "--out", str(folder), "--formats", "vat", "--quiet"]) == 0
         out[name] = json.loads((folder / "vat" / "breath_schedule.json").read_text())
     return out

@@ -154,8 +154,10 @@ def test_style_weights_are_piecewise_linear_and_sum_to_one():
     np.testing.assert_allclose(style_weights(np.array([0.25]), [1.0, 0.0, 2.0]), [[0.25, 0.75, 0.0]])
 
 
-def test_every_phase_advances_by_dt_over_its_period(walk_bout):
-    _, s = walk_bout
+def test_each_style_on_its_own_phase_advances_by_dt_over_its_period(walk_bout):
+    motion, _ = walk_bout
+    s = breath_schedule(motion, FPS, preset_styles(), shared_phase=False)
+    assert s.to_json()["phase_mode"] == "per_style"
     assert np.all((s.phases >= 0.0) & (s.phases < 1.0))
     np.testing.assert_allclose(s.weights.sum(axis=1), 1.0, atol=1e-12)
     step = np.mod(np.diff(s.phases, axis=0), 1.0)

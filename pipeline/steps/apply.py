@@ -163,7 +163,8 @@ def _shot(inputs: Mapping[str, Path], options, clip, performed, frame_count: int
     cues = read_speech(inputs["speech"], shot_s) if "speech" in inputs else ()
     levels = motion_activity(*performed, options.fps)
     presets = [(name, float(level), load_style(name).rate_bpm) for name, level in AUTO_STYLES]
-    checks = shot_checks(score, clip, cues, presets, gut_volume_error_max=metrics.get("gut_volume_error_max"))
+    checks = shot_checks(score, clip, cues, presets, gut_volume_error_max=metrics.get("gut_volume_error_max"),
+                         events=events, activity_level=levels, fps=options.fps)
     kinds = {k: sum(1 for b in score.breaths if b.kind == k) for k in ("breath", "sigh", "gasp", "speech")}
     rates = [b.rate_bpm for b in score.breaths]
     summary = {"breaths": len(score.breaths), "kinds": kinds, "holds": sum(1 for b in score.breaths if b.hold_s > 0),
