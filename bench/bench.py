@@ -265,6 +265,7 @@ def main() -> None:
     lines += skin_lines(model, style)
     lines += apply_lines(model, style)
     lines += process_lines(model, style)
+    lines += shot_lines()
     lines += memory_lines()
     for name, value in lines:
         print(f"{name}: {value}")
@@ -616,6 +617,61 @@ def apply_lines(model, style) -> list[tuple[str, str]]:
         ("apply_vertices", str(sum(m.vertex_count for m in character.meshes))),
         ("apply_torso_vertices", str(sum(written["torso_vertices"].values()))),
     ]
+
+
+SHOT_SEGMENTS = (("stand", 20.0), ("run", 20.0), ("stand", 20.0))   #: the shot: 60 s of a synthesized take
+SHOT_TARGET_S = 30.0
+SHOT_CHANGE_TARGET_S = 8.0
+
+
+def shot_lines() -> list[tuple[str, str]]:
+    """``tidal apply --breath auto`` simulating a shot: 60 s of a synthesized take (standing,
+    running, standing; ``tidal.bench.shot_motion``) on MakeHuman at 30 fps, every format.
+
+    Both commands run as processes on both cores (the bench's own pinning undone for them).
+
+    shot_60s_s, shot_stage_s_<stage>
+        The whole command from an empty folder (the score, the shot's simulate, secondary, skin and
+        offsets stages, the apply stage); each stage's time from its run.log line. Target 30 s.
+    shot_character_change_s
+        The same shot on CesiumMan into the same folder: the shot's stages re-used, only the
+        character's mapping and files made. Target 8 s.
+    """
+    import os
+    import re
+    import subprocess
+    import tempfile
+
+    from tidal.bench.shot_motion import write_stand_run_stand
+
+    human = SHARED_DATA / "characters" / "makehuman" / "base.obj"
+    cesium = SHARED_DATA / "characters" / "cesium_man" / "CesiumMan.glb"
+    if not (human.is_file() and cesium.is_file()):
+        return [("shot_skipped", f"{SHARED_DATA} is absent")]
+    tidal = str(Path(sys.executable).parent / "tidal")
+    every_core = set(range(os.cpu_count() or 1))
+
+    def timed(args: list[str], folder: Path) -> float:
+        started = time.perf_counter()
+        subprocess.run(args, check=True, capture_output=True, cwd=folder,
+                       preexec_fn=lambda: os.sched_setaffinity(0, every_core))
+        return time.perf_counter() - started
+
+    out: list[tuple[str, str]] = []
+    with tempfile.TemporaryDirectory(prefix="tidal-bench-shot-") as tmp:
+        root = Path(tmp)
+        take = write_stand_run_stand(root / "shot.bvh", SHOT_SEGMENTS)
+        folder = root / "out"
+        base = ["apply", "--motion", str(take), "--fps", "30", "--out", str(folder), "--quiet"]
+        out.append(("shot_60s_s", fmt(timed([tidal, *base, "--character", str(human)], root))))
+        out.append(("shot_60s_s_target", fmt(SHOT_TARGET_S)))
+        for line in (folder / "run.log").read_text().splitlines():
+            found = re.match(r"(\w+): wrote .*\(([0-9.]+) s\)$", line)
+            if found:
+                out.append((f"shot_stage_s_{found.group(1)}", found.group(2)))
+        out.append(("shot_character_change_s", fmt(timed([tidal, *base, "--character", str(cesium)], root))))
+        out.append(("shot_character_change_s_target", fmt(SHOT_CHANGE_TARGET_S)))
+    return out
 
 
 #: the library figures (``library_lines``): TIDAL_BENCH_LIBRARY=0 skips them

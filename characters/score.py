@@ -386,7 +386,7 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
         if cue_list and breath.start_s + breath.duration_s > cue_list[0].start_s - SPEECH_MAX_INHALE_S:
             room = cue_list[0].start_s - SPEECH_MAX_INHALE_S - breath.start_s
             inhale = breath.duration_s * breath.inhale_fraction
-            if room >= inhale + SPEECH_MIN_EXHALE_S:
+            if room >= inhale + SPEECH_MIN_EXHALE_S - 1e-9:
                 breath = _timed(breath, inhale, room - inhale, breath.kind)
             elif breaths and room > 0.0:
                 last = breaths[-1]
@@ -394,6 +394,9 @@ def build_score(demand: np.ndarray, fps: float, presets: Sequence[tuple[BreathSt
                                              "hold_phase": last.hold_phase if last.hold_s > 0 else 1.0})
                 t = breaths[-1].end_s
                 continue
+            elif room > 0.0:   # the shot's first breath: the whole of it in the room before the phrase's inhale
+                breath = _timed(breath, room * breath.inhale_fraction, room * (1.0 - breath.inhale_fraction),
+                                breath.kind)
         while holds and holds[0].time_s < breath.start_s + breath.duration_s:
             hold = holds.pop(0)
             phase = 1.0 if hold.kind == "exhale_hold" else max(0.0, (hold.time_s - breath.start_s) / breath.duration_s)

@@ -16,6 +16,9 @@ from numba import njit
 
 from tidal.core import validate as val
 from tidal.core.errors import caller_error, invalid
+from tidal.core.kernel_cache import drop_stale_kernels
+
+drop_stale_kernels(__name__)   # numba's cache misses edits to other files (core.kernel_cache)
 
 #: [m] Default bound on the largest per-vertex reconstruction error: 0.1 mm is below what a
 #: viewer sees on a torso a metre or two away, and well above float32 export rounding (~1e-8 m).
@@ -259,10 +262,13 @@ def shape_normal_offsets(weights: np.ndarray, normal_offsets: np.ndarray) -> np.
     """
     weights = np.asarray(weights, dtype=np.float64)
     frames, vertices, _ = normal_offsets.shape
-    # the pseudo-inverse of the small (F, K) weights, then one matrix product: lstsq's solution (the
-    # same cut-off of small singular values, max(F, K) eps), without LAPACK's slow path for the
-    # thousands of right-hand sides a shot's clip has
-    cutoff = max(weights.shape) * np.finfo(np.float64).eps
-    inverse = np.linalg.pinv(weights, rtol=cutoff) if weights.size else weights.T
-    solution = inverse @ np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1)
+    # lstsq's solution as the weights' pseudo-inverse (lstsq against the F x F identity: the same
+    # cut-off of small singular values, and quiet for extreme weights), then one matrix product:
+    # LAPACK's least squares is slow for the thousands of right-hand sides a shot's clip has
+    inverse = np.linalg.lstsq(weights, np.eye(frames), rcond=None)[0] if weights.size else weights.T
+    right = np.asarray(normal_offsets, dtype=np.float64).reshape(frames, -1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        solution = inverse @ right
+    if not np.all(np.isfinite(solution)):   # weights near the smallest floats: lstsq itself, as before
+        solution = np.linalg.lstsq(weights, right, rcond=None)[0]
     return solution.reshape(weights.shape[1], vertices, 3)

@@ -126,6 +126,17 @@ def test_speech_inhales_quickly_in_the_gaps_and_exhales_through_each_phrase(pres
     assert score.breaths[-1].kind == "breath"                 # back to the activity's breathing
 
 
+@pytest.mark.parametrize("first", [0.7, 2.4, 3.0, 4.5])
+def test_a_phrase_early_in_the_shot_still_inhales_before_it(presets, first):
+    cues = (Cue(1, first, first + 3.0, "a"), Cue(2, first + 3.6, first + 7.0, "b"))
+    score = build_score(np.zeros(int(20 * FPS)), FPS, presets, cues=cues)
+    for cue in cues:
+        inside = [b for b in score.breaths if cue.start_s - 1e-9 < b.start_s < cue.end_s - 1e-9]
+        assert not inside, (cue, inside)          # no breath starts (inhales) inside a phrase
+        speech = next(b for b in score.breaths if b.kind == "speech" and b.end_s >= cue.end_s - 1e-9)
+        assert speech.start_s + speech.duration_s * speech.inhale_fraction <= cue.start_s + 1e-9
+
+
 EVENTS_BAD = [
     ('[[event]]\nkind = "yawn"\ntime_s = 1.0\n', "event[0]", "yawn"),
     ('[[event]]\nkind = "sigh"\ntime_s = -1.0\n', "event[0] (sigh at -1.0 s) time_s", "-1"),
