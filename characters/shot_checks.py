@@ -6,7 +6,7 @@ row ``{"check", "measured", "target", "met"}``; ``met`` is None where the shot h
 judge (no hold, no sigh, no speech, no steady level).
 
 - **Activity levels.** The breaths at a preset's level (the demand within
-  :data:`STEADY_DEMAND` of it over whole breaths, away from events and speech) breathe at the
+  :data:`SETTLED_DEMAND` of it, away from events and speech) breathe at the
   preset's rate within 10 %, measured on the lung volume; their tidal volume within 15 % of the
   preset's own, when its reference is given. After a rise, the rate returns more slowly than it
   rose (the demand's slower phase-2 recovery).
@@ -31,7 +31,10 @@ from tidal.sim.measure import GUT_ERROR_BREATHING, breath_rate_bpm, breath_volum
 
 RATE_TOLERANCE = 0.10         #: a steady level's measured rate against its preset's
 VOLUME_TOLERANCE = 0.15       #: and its tidal volume against the preset's own
-STEADY_DEMAND = 0.02          #: [level units] a breath is at a level when its demand is this close
+STEADY_DEMAND = 0.02          #: [level units] a calm breath: its demand at most this
+#: [level units] a breath has settled at a preset's level when its demand is this close to it (5 % of
+#: running's): the phase-2 approach is exponential, and the rate there is within 2 % of the preset's
+SETTLED_DEMAND = 0.1
 HOLD_DRIFT_LIMIT = 0.02       #: a hold's lung volume within 2 % of its start
 SIGH_RATIO = 2.0              #: a sigh's tidal volume against each of the three breaths before it
 SPEECH_INHALE_SHARE = 0.20    #: a phrase's inhale, at most this share of its breath cycle
@@ -113,7 +116,7 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
     settled: set[str] = set()
     for name, level, rate in presets:
         steady = [m for m, b in zip(measured, score.breaths)
-                  if b.kind == "breath" and b.hold_s == 0.0 and abs(b.demand - level) <= STEADY_DEMAND
+                  if b.kind == "breath" and b.hold_s == 0.0 and abs(b.demand - level) <= SETTLED_DEMAND
                   and not any(s < b.end_s and b.start_s < e for s, e in busy)]
         if len(steady) < 3:
             continue
@@ -203,7 +206,7 @@ def _unsettled_rows(score, presets, settled: set[str], level: np.ndarray, fps: f
     for name, lv, rate in presets:
         if name in settled:
             continue
-        at = np.abs(level - lv) <= STEADY_DEMAND
+        at = np.abs(level - lv) <= SETTLED_DEMAND
         if not np.any(at):
             continue
         edges = np.flatnonzero(np.diff(np.r_[0, at.astype(np.int8), 0]))
@@ -215,7 +218,7 @@ def _unsettled_rows(score, presets, settled: set[str], level: np.ndarray, fps: f
         if not np.any(inside):
             continue
         nearest = demands[inside][np.argmin(np.abs(demands[inside] - lv))]
-        if abs(nearest - lv) <= STEADY_DEMAND:   # settled, but its breaths were the events' and the speech's
+        if abs(nearest - lv) <= SETTLED_DEMAND:   # settled, but its breaths were the events' and the speech's
             rows.append(_row(f"rate at the {name} level", "not judged: its settled breaths are events' and speech's",
                              f"{rate:g} /min ±{100 * RATE_TOLERANCE:g} %", None))
             continue
@@ -231,8 +234,11 @@ def _recovery_row(score) -> dict[str, Any]:
     its peak, against 10 % to 90 % of the way back down from the peak (the demand's phase 2 falls
     more slowly than it rises), from the activity's breaths of the score. Not back by the shot's
     end: the time left is a lower bound, judged only when it already exceeds the rise."""
-    starts = np.array([b.start_s for b in score.breaths if b.kind == "breath"])
-    rates = np.array([b.rate_bpm for b in score.breaths if b.kind == "breath"])
+    # the activity's own breaths: not one fitted before a phrase or an event's breath, not a held one
+    kept = [b for b, following in zip(score.breaths, [*score.breaths[1:], None])
+            if b.kind == "breath" and b.hold_s == 0.0 and (following is None or following.kind == "breath")]
+    starts = np.array([b.start_s for b in kept])
+    rates = np.array([b.rate_bpm for b in kept])
     check, target = "recovery after exertion", "the rate returns (10-90 %) more slowly than it rose"
     if rates.size < 4:
         return _row(check, "too few breaths", target, None)

@@ -469,10 +469,13 @@ def plot_shot(score, clip, levels: np.ndarray, demand: np.ndarray, fps: float, e
         ax[0].set_ylabel("level\n(0 rest, 1 walk, 2 run)")
         ax[1].plot(lung_t[keep], lung[keep], color="k", linewidth=1.0)
         ax[1].set_ylabel("lung volume [L]\n(simulated)")
-        starts = [m["start_s"] for m in measured]
-        ax[2].step(starts, [m["rate_bpm"] for m in measured], where="post")
+        # each breath's value over its own span, the last one's to its end
+        edges = [m["start_s"] for m in measured] + ([measured[-1]["start_s"] + 60.0 / measured[-1]["rate_bpm"]
+                                                    + measured[-1]["hold_s"]] if measured else [])
+        for axis, key in ((ax[2], "rate_bpm"), (ax[3], "tidal_volume_l")):
+            values = [m[key] for m in measured]
+            axis.step(edges, values + values[-1:], where="post")
         ax[2].set_ylabel("breaths per minute")
-        ax[3].step(starts, [m["tidal_volume_l"] for m in measured], where="post")
         ax[3].set_ylabel("tidal volume [L]")
         ax[3].set_xlabel("time [s]")
         spans = [(e.kind, e.time_s, e.time_s + (e.duration_s or 0.0) if e.kind != "keys" else e.end_s) for e in events]
