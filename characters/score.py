@@ -258,9 +258,9 @@ def _check_depth(breath: ScoreBreath, key: Event) -> None:
         deficits.append(1.0 - breath.rectus_r)
     deepest = (1.0 - MIN_RATIO) / max(max(deficits), 1e-12)
     if key.depth > deepest + 1e-9:
-        raise InputError(f"events keys at {key.time_s:g} s depth", f"keep the torso within the range it was checked "
-                                                                  f"for: at most {deepest:.2f} at {breath.start_s:.1f} s "
-                                                                  f"(contraction ratios >= {MIN_RATIO:g})", key.depth)
+        raise InputError(f"events keys at {key.time_s:g} s depth",
+                         f"keep the torso within the range it was checked for: at most {deepest:.2f} at "
+                         f"{breath.start_s:.1f} s (contraction ratios >= {MIN_RATIO:g})", key.depth)
 
 
 def _timed(breath: ScoreBreath, inhale_s: float, exhale_s: float, kind: str, **shape: float) -> ScoreBreath:

@@ -166,13 +166,15 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
         rows.append(_row(f"hold at {held_from:.2f} s for {b.hold_s:g} s: lung volume", f"{100 * drift:.2f} % drift",
                          f"≤ {100 * HOLD_DRIFT_LIMIT:g} %", bool(drift <= HOLD_DRIFT_LIMIT)))
         rows.append(_row(f"hold at {held_from:.2f} s: frame-to-frame change at its ends",
-                         f"{1e3 * jump:.3f} mm (calm breaths {1e3 * calm_change:.3f} mm)", "no more than in calm breathing",
+                         f"{1e3 * jump:.3f} mm (calm breaths {1e3 * calm_change:.3f} mm)",
+                         "no more than in calm breathing",
                          None if not np.isfinite(calm_change) else bool(jump <= calm_change)))
     for k, (m, b) in enumerate(zip(measured, score.breaths)):
         if b.kind != "sigh" or k < 3:
             continue
         before = [x["tidal_volume_l"] for x in measured[k - 3:k]]
-        rows.append(_row(f"sigh at {b.start_s:.2f} s", f"{m['tidal_volume_l']:.3f} L, {m['tidal_volume_l'] / max(before):.2f}x "
+        volume = m["tidal_volume_l"]
+        rows.append(_row(f"sigh at {b.start_s:.2f} s", f"{volume:.3f} L, {volume / max(before):.2f}x "
                          f"the largest of the three before ({max(before):.3f} L)", f"≥ {SIGH_RATIO:g}x each",
                          bool(m["tidal_volume_l"] >= SIGH_RATIO * max(before))))
 
@@ -186,14 +188,15 @@ def shot_checks(score, clip, cues: Sequence[Any] = (), presets: Sequence[tuple[s
         ratio = float(flow.max()) / calm_peak if calm_peak > 0 else float("nan")
         limit = calm_change * ratio
         rows.append(_row("continuity: largest frame-to-frame change of any vertex", f"{1e3 * changes.max():.3f} mm",
-                         f"≤ calm breaths' {1e3 * calm_change:.3f} mm x peak-flow ratio {ratio:.2f} = {1e3 * limit:.3f} mm",
+                         f"≤ calm breaths' {1e3 * calm_change:.3f} mm x peak-flow ratio {ratio:.2f} = "
+                         f"{1e3 * limit:.3f} mm",
                          bool(changes.max() <= limit)))
     else:
         rows.append(_row("continuity: largest frame-to-frame change of any vertex", f"{1e3 * changes.max():.3f} mm",
                          "≤ calm breaths' x peak-flow ratio (no calm breaths in this shot)", None))
     if gut_volume_error_max is not None:
-        rows.append(_row("gut volume error", f"{100 * gut_volume_error_max:.2f} %", f"≤ {100 * GUT_ERROR_BREATHING:g} %",
-                         bool(gut_volume_error_max <= GUT_ERROR_BREATHING)))
+        rows.append(_row("gut volume error", f"{100 * gut_volume_error_max:.2f} %",
+                         f"≤ {100 * GUT_ERROR_BREATHING:g} %", bool(gut_volume_error_max <= GUT_ERROR_BREATHING)))
     return rows
 
 
@@ -223,8 +226,9 @@ def _unsettled_rows(score, presets, settled: set[str], level: np.ndarray, fps: f
                              f"{rate:g} /min ±{100 * RATE_TOLERANCE:g} %", None))
             continue
         rates = [x.rate_bpm for x, i in zip(score.breaths, inside) if i]
+        closest = rates[int(np.argmin(np.abs(np.array(rates) - rate)))]
         rows.append(_row(f"rate at the {name} level", f"not settled: over {b - a:.0f} s at the {name} level the "
-                         f"demand reached {nearest:.2f} (of {lv:g}), the rate {rates[int(np.argmin(np.abs(np.array(rates) - rate)))]:.1f} /min",
+                         f"demand reached {nearest:.2f} (of {lv:g}), the rate {closest:.1f} /min",
                          f"{rate:g} /min ±{100 * RATE_TOLERANCE:g} % once settled", False))
     return rows
 

@@ -130,8 +130,9 @@ def _own_volume(torso, style) -> float:
 def test_steady_levels_breathe_their_presets_and_recover_more_slowly(presets, torso):
     """Standing breathes casual's rate within 10 % and its own tidal volume within 15 %; a run long
     enough for the demand to settle (the phase-2 lag has a time constant of 45 s) breathes run's;
-    after it the rate returns more slowly than it rose (10 % to 90 % of the way each). (A 30-s run does not settle: measured
-    demand 1.3 of 2 at its end, 22-23 breaths/min against run's 30; apply.json says so.)"""
+    after it the rate returns more slowly than it rose (10 % to 90 % of the way each). (A 30-s run
+    does not settle: measured demand 1.3 of 2 at its end, 22.9 breaths/min against run's 30;
+    apply.json says so.)"""
     casual, run = presets[0][0], presets[2][0]
     level, score, recording = _steady_run(presets, torso, 150.0, rest_s=200.0)
     t, lung = recording.time, recording.lung_volume_l
@@ -172,8 +173,9 @@ def tube_and_take(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("shot_cli")
     character = make_cylinder_character()
-    tube = write_character_gltf(AnimatedCharacter(character=character, fps=30.0, local=character.skeleton.rest_local[None],
-                                                  shape_names=(), weights=np.zeros((1, 0)), breath=()), root / "tube.glb")
+    still = AnimatedCharacter(character=character, fps=30.0, local=character.skeleton.rest_local[None],
+                              shape_names=(), weights=np.zeros((1, 0)), breath=())
+    tube = write_character_gltf(still, root / "tube.glb")
     take = write_stand_run_stand(root / "take.bvh", (("stand", 5.0), ("run", 5.0), ("stand", 5.0)))
     return tube, take
 
