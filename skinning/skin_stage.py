@@ -209,7 +209,9 @@ def check_recording(recording: Recording, cfg: SkinConfig | None = None) -> Brea
     span = recording.time[-1] - recording.time[0] if recording.frame_count else 0.0
     if isinstance(style, BreathScore):
         bind = shot_bind_time(style)
-        if recording.frame_count < 4 or recording.time[0] > 1e-9 or recording.time[-1] + 1e-9 < bind:
+        # the warm-up is whole breaths, rounded to simulation steps: frame 0 within a step of 0 s
+        step = float(recording.meta.get("timestep", 1.0 / recording.fps))
+        if recording.frame_count < 4 or abs(recording.time[0]) > step or recording.time[-1] + step < bind:
             raise InputError("recording", f"cover its score from 0 s past its first breath's end of exhale "
                                           f"({bind:g} s)", f"{recording.time[0]:.2f}-{recording.time[-1]:.2f} s")
     elif recording.frame_count < 4 or span < 2.0 * style.period_s:

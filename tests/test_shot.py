@@ -71,6 +71,25 @@ def calm_shot(presets, torso):
     return score, clip, rows
 
 
+def test_a_shot_starting_between_levels_is_skinned(presets, torso):
+    """A first breath whose period is no whole number of simulation steps (a walk begun at half
+    pace: 3.84 s): the warm-up, whole breaths of it, rounds to steps, and frame 0 lies within a step
+    of the shot's start (it once was refused as not covering its score)."""
+    from tidal.sim.score import BreathScore
+    from tidal.sim.simulate import default_warmup
+    from tidal.skinning.skin_stage import check_recording
+
+    def late(score) -> float:   # how far past 0 s the first frame falls, the warm-up rounded to steps
+        warmup = default_warmup(score)
+        return round(warmup / torso.timestep) * torso.timestep - warmup
+
+    score = next(s for s in (build_score(np.full(int(12 * FPS), d), FPS, presets) for d in np.arange(0.3, 1.0, 0.05))
+                 if late(s) > 1e-6)
+    recording = simulate(torso, score, score.duration_s, fps=60.0)
+    assert recording.time[0] > 1e-6
+    assert isinstance(check_recording(recording, load_skin_config()), BreathScore)
+
+
 @pytest.mark.slow
 def test_a_shot_is_one_clip_that_plays_once_on_one_basis(calm_shot):
     from tidal.skinning.skin_stage import shot_bind_time

@@ -30,7 +30,8 @@ def run(config: RunConfig, inputs: Mapping[str, Path], out: OutputDir, progress:
     plot_skin_change(clip, out.path(SKIN_PLOT_FILE))
     out.write_json(SKIN_METRICS_FILE, metrics)
     m = metrics
-    log.info(f"offsets: {m['vertices']} vertices, loop of {m['frames']} frames at {config.skin.fps:g} fps "
-             f"(seam {m['loop_seam_mm']:.3f} mm), {m['basis_components']} basis components in {m['basis_shapes']} "
-             f"shapes (largest error {m['basis_max_error_mm']:.3f} mm)")
+    played = (f"loop of {m['frames']} frames at {config.skin.fps:g} fps (seam {m['loop_seam_mm']:.3f} mm)"
+              if m.get("looping", True) else f"shot of {m['frames']} frames at {config.skin.fps:g} fps (plays once)")
+    log.info(f"offsets: {m['vertices']} vertices, {played}, {m['basis_components']} basis components in "
+             f"{m['basis_shapes']} shapes (largest error {m['basis_max_error_mm']:.3f} mm)")
     log.info(format_target_table(skin_target_rows(m, clip.meta["style"]["name"])))
