@@ -4,7 +4,7 @@ Checked on synthetic motions (a root and four children, moving at set speeds): t
 follows the speed; the breath rate rises after a walk starts with a quick part then a slow one, and
 falls back more slowly after it stops; every style's phase advances by exactly dt / period each frame;
 blended clip weights change by no more than the clips' own steps and the blend's allow; a run breathes
-faster and deeper than a walk. On CMU motion capture (when /work/shared/data is there): walking reads
+faster and deeper than a walk. On CMU motion capture (when ../shared/data is there): walking reads
 higher than standing, a jog higher than a walk.
 """
 from __future__ import annotations
