@@ -252,11 +252,14 @@ def _deepened(breath: ScoreBreath, depth: float) -> ScoreBreath:
 def _check_depth(breath: ScoreBreath, key: Event) -> None:
     """Refuse keys whose depth would drive the torso past the contraction ratios it was checked
     for (:data:`MIN_RATIO`): one line naming the event, its time and the deepest depth allowed there."""
-    deficits = [1.0 - breath.diaphragm_r, breath.intercostal_r_amplitude / max(breath.intercostal_r_mean - MIN_RATIO,
-                                                                               1e-12) * (1.0 - MIN_RATIO)]
+    def limit(room: float, deficit: float) -> float:   # the depth at which deficit x depth = room
+        return room / deficit if deficit > 0.0 else math.inf
+
+    limits = [limit(1.0 - MIN_RATIO, 1.0 - breath.diaphragm_r),
+              limit(breath.intercostal_r_mean - MIN_RATIO, breath.intercostal_r_amplitude)]
     if breath.rectus_drive > 0:
-        deficits.append(1.0 - breath.rectus_r)
-    deepest = (1.0 - MIN_RATIO) / max(max(deficits), 1e-12)
+        limits.append(limit(1.0 - MIN_RATIO, 1.0 - breath.rectus_r))
+    deepest = min(limits)
     if key.depth > deepest + 1e-9:
         raise InputError(f"events keys at {key.time_s:g} s depth",
                          f"keep the torso within the range it was checked for: at most {deepest:.2f} at "

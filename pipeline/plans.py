@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from tidal.core import validate as val
 from tidal.core.errors import InputError
@@ -242,15 +242,25 @@ def run_styles(runs: dict[str, tuple[RunConfig, Path]], root: str | Path, execut
     return results
 
 
-def check_apply_inputs(files: dict[str, Path], options=None) -> bool:
+class ApplyInputs(NamedTuple):
+    """What :func:`check_apply_inputs` read: whether anything moves, and what plays (the BVH as
+    captured, else the character's own chosen animation; None for the bind pose) with its joints'
+    roles, for :func:`shot_score` (so the inputs are read once)."""
+
+    moves: bool
+    motion: Any = None
+    roles: Any = None
+
+
+def check_apply_inputs(files: dict[str, Path], options=None) -> ApplyInputs:
     """Read the character and the motion and find their joints, so bad input is refused before
     anything is simulated (``files``: input name → path, as the ``apply`` stage takes them;
     ``options``: the ``ApplyOptions``, for the animation and the motion's units).
 
     Returns
     -------
-    bool
-        Whether anything moves: a motion is given or the character has an animation of its own.
+    ApplyInputs
+        ``moves``: a motion is given or the character has an animation of its own.
     """
     from tidal.characters.breathing import torso_joints_from_roles
     from tidal.characters.read import read_character, read_motion
@@ -270,8 +280,10 @@ def check_apply_inputs(files: dict[str, Path], options=None) -> bool:
             raise InputError("motion", f"have joints tidal can match to the character's, by known names or a "
                                        f"--joint-map ({err.rule})", list(motion.joint_names[:6])) from None
         retarget(motion, source, character, target)   # refuses units that disagree (tens of ms)
-        return True
-    return character.animation is not None
+        return ApplyInputs(True, motion, source)
+    if character.animation is None:
+        return ApplyInputs(False)
+    return ApplyInputs(True, character.animation, target)
 
 
 #: [s] a shot is simulated this much past its score's end, so its clip covers the last frame of the
@@ -280,7 +292,8 @@ SHOT_MARGIN_S = 1.0
 SHOT_NAME = "shot"   #: the breath name of a shot (``apply.json``, the clip's style name)
 
 
-def shot_score(files: dict[str, Path], options, events: Path | None = None, speech: Path | None = None):
+def shot_score(inputs: ApplyInputs, files: dict[str, Path], options, events: Path | None = None,
+               speech: Path | None = None):
     """The breath score of ``tidal apply --breath auto``'s shot, or None when nothing plays once.
 
     The motion that plays is a shot when it is a BVH, or the character's own animation when it is
@@ -291,6 +304,8 @@ def shot_score(files: dict[str, Path], options, events: Path | None = None, spee
 
     Parameters
     ----------
+    inputs : ApplyInputs
+        What :func:`check_apply_inputs` read.
     files : dict of str to Path
         As :func:`check_apply_inputs` takes them.
     options : ApplyOptions
@@ -309,22 +324,15 @@ def shot_score(files: dict[str, Path], options, events: Path | None = None, spee
     """
     from tidal.characters.animate import closed_loop
     from tidal.characters.model import ALL_ANIMATIONS
-    from tidal.characters.read import read_character, read_motion
     from tidal.characters.schedule import AUTO_STYLES, ventilation_demand
     from tidal.characters.score import build_score, motion_activity, read_events, read_speech
-    from tidal.characters.skeletons import recognise_motion, recognise_skeleton
 
     from .config import load_style
 
-    motion, roles = None, None
-    if "motion" in files:
-        motion = read_motion(files["motion"], units=options.motion_units)
-        roles = recognise_motion(motion, files.get("joint_map"))
-    elif options.animation != ALL_ANIMATIONS:
-        character = read_character(files["character"], files.get("rig"), files.get("weights"),
-                                   animation=options.animation)
-        if character.animation is not None and closed_loop(character.animation) is None:
-            motion, roles = character.animation, recognise_skeleton(character.skeleton, files.get("joint_map"))
+    motion, roles = inputs.motion, inputs.roles
+    if motion is not None and "motion" not in files and (options.animation == ALL_ANIMATIONS
+                                                         or closed_loop(motion) is not None):
+        motion = None   # the character's own cycles (or every animation): looping breaths
     if motion is None:
         for field, given in (("events", events), ("speech", speech)):
             if given is not None:

@@ -147,25 +147,28 @@ def pca_basis(offsets: np.ndarray, max_error_m: float = DEFAULT_MAX_ERROR_M, k: 
             k = val.check_integer("k", k, lo=1, hi=rank_limit)
 
     matrix = offsets.reshape(frame_count, 3 * vertex_count)
-    right_vectors = _gram_right_vectors(matrix) if k is None and frame_count >= GRAM_MIN_FRAMES else None
-    if right_vectors is None:
-        _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
-    right_vectors = _canonical_signs(right_vectors[:rank_limit])
-    # Projections rather than U S: a zero frame gets exactly zero weights, and the weights are the
-    # least-squares ones for the (orthonormal) basis as rounded.
-    all_weights = matrix @ right_vectors.T
 
-    if k is None:
+    def vectors_and_weights(gram: bool) -> tuple[np.ndarray, np.ndarray]:
+        right = _gram_right_vectors(matrix) if gram else None
+        if right is None:
+            right = np.linalg.svd(matrix, full_matrices=False)[2]
+        right = _canonical_signs(right[:rank_limit])
+        # Projections rather than U S: a zero frame gets exactly zero weights, and the weights are
+        # the least-squares ones for the (orthonormal) basis as rounded.
+        return right, matrix @ right.T
+
+    def first_count(right: np.ndarray, weights: np.ndarray) -> int:
         # Peel one component at a time off the residual; the per-vertex maximum need not fall
         # monotonically with K, so scan upward and stop at the first K within the bound.
-        count = _first_count_within(matrix.copy(), np.ascontiguousarray(all_weights),
-                                    np.ascontiguousarray(right_vectors), float(max_error_m))
+        return _first_count_within(matrix.copy(), np.ascontiguousarray(weights), np.ascontiguousarray(right),
+                                   float(max_error_m))
+
+    right_vectors, all_weights = vectors_and_weights(k is None and frame_count >= GRAM_MIN_FRAMES)
+    if k is None:
+        count = first_count(right_vectors, all_weights)
         if count == len(right_vectors) < rank_limit:   # the Gram vectors ran out first: the exact SVD's
-            _, _, right_vectors = np.linalg.svd(matrix, full_matrices=False)
-            right_vectors = _canonical_signs(right_vectors[:rank_limit])
-            all_weights = matrix @ right_vectors.T
-            count = _first_count_within(matrix.copy(), np.ascontiguousarray(all_weights),
-                                        np.ascontiguousarray(right_vectors), float(max_error_m))
+            right_vectors, all_weights = vectors_and_weights(False)
+            count = first_count(right_vectors, all_weights)
     else:
         count = int(k)
 

@@ -380,22 +380,29 @@ def make_clip(skin: SkinFrames, cfg: SkinConfig) -> BreathClip:
                          cfg.fps)
     except ValueError as err:   # the breath does not repeat within the recording
         raise InputError("recording", "hold a whole breath from one end of exhale to the next", str(err)) from None
-    basis, weights, basis_error = pca_basis(loop.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
+    # the loop's frames are period / n apart: play them at that rate, so a breath lasts exactly one
+    # period (= the requested fps when period x fps is whole)
+    return _clip_of(loop, skin, cfg, style.to_mapping(), fps=float(loop.frame_count / style.period_s),
+                    t_start_s=loop.t_start)
+
+
+def _clip_of(frames, skin: SkinFrames, cfg: SkinConfig, style: Mapping[str, Any], fps: float,
+             **meta: Any) -> BreathClip:
+    """A clip of ``frames`` (a ``skinning.offsets.BreathLoop``, a loop's or a shot's): its offsets'
+    blend-shape basis within the skin's bound, played at ``fps``; ``meta``: what the clip's meta
+    says of it besides the style and the skin (its ``t_start_s``, a shot's ``bind_s`` ...)."""
+    basis, weights, basis_error = pca_basis(frames.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
     components = int(basis.shape[0])
     basis, weights = as_blend_shapes(basis, weights)
-    meta = {"style": style.to_mapping(), "rows": skin.rows, "columns": skin.columns, "basis_components": components,
-            "skin_config": cfg.source, "t_start_s": loop.t_start,
-            "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
-    return BreathClip(rest_points=np.asarray(loop.rest_points), faces=skin.faces, uv=skin.uv,
-                      rest_normals=np.asarray(loop.rest_normals), offsets=np.asarray(loop.offsets),
-                      normal_offsets=np.asarray(loop.normal_offsets), tangent_frames=np.asarray(loop.tangent_frames),
-                      tangent_offsets=np.asarray(loop.tangent_offsets), basis=basis, weights=weights,
-                      basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(loop.lung_volume_l),
-                      # the loop's frames are period / n apart: play them at that rate, so a breath
-                      # lasts exactly one period (= the requested fps when period x fps is whole)
-                      fps=float(loop.frame_count / style.period_s), period_s=float(style.period_s),
-                      loop_seam_mm=float(loop.seam_mm),
-                      meta=meta)
+    meta = {"style": dict(style), "rows": skin.rows, "columns": skin.columns, "basis_components": components,
+            "skin_config": cfg.source, **meta, "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
+    return BreathClip(rest_points=np.asarray(frames.rest_points), faces=skin.faces, uv=skin.uv,
+                      rest_normals=np.asarray(frames.rest_normals), offsets=np.asarray(frames.offsets),
+                      normal_offsets=np.asarray(frames.normal_offsets),
+                      tangent_frames=np.asarray(frames.tangent_frames),
+                      tangent_offsets=np.asarray(frames.tangent_offsets), basis=basis, weights=weights,
+                      basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(frames.lung_volume_l),
+                      fps=fps, period_s=float(frames.period_s), loop_seam_mm=float(frames.seam_mm), meta=meta)
 
 
 def make_shot_clip(skin: SkinFrames, cfg: SkinConfig, score: BreathScore) -> BreathClip:
@@ -410,18 +417,8 @@ def make_shot_clip(skin: SkinFrames, cfg: SkinConfig, score: BreathScore) -> Bre
         shot = make_shot(skin.frames, skin.normals, skin.tangents, skin.time, skin.lung_volume_l, bind)
     except ValueError as err:
         raise InputError("recording", "cover its score's first breath", str(err)) from None
-    basis, weights, basis_error = pca_basis(shot.offsets, max_error_m=cfg.max_basis_error_mm * 1e-3)
-    components = int(basis.shape[0])
-    basis, weights = as_blend_shapes(basis, weights)
-    meta = {"style": score.to_mapping(), "rows": skin.rows, "columns": skin.columns, "basis_components": components,
-            "skin_config": cfg.source, "t_start_s": float(skin.time[0]), "bind_s": bind, "looping": False,
-            "secondary_volume_error_max": skin.meta["secondary_volume_error_max"]}
-    return BreathClip(rest_points=np.asarray(shot.rest_points), faces=skin.faces, uv=skin.uv,
-                      rest_normals=np.asarray(shot.rest_normals), offsets=np.asarray(shot.offsets),
-                      normal_offsets=np.asarray(shot.normal_offsets), tangent_frames=np.asarray(shot.tangent_frames),
-                      tangent_offsets=np.asarray(shot.tangent_offsets), basis=basis, weights=weights,
-                      basis_max_error_m=float(basis_error), lung_volume_l=np.asarray(shot.lung_volume_l),
-                      fps=float(shot.fps), period_s=float(shot.period_s), loop_seam_mm=0.0, meta=meta)
+    return _clip_of(shot, skin, cfg, score.to_mapping(), fps=float(shot.fps), t_start_s=float(skin.time[0]),
+                    bind_s=bind, looping=False)
 
 
 def make_skin(recording: Recording, secondary: SecondaryRecording, cfg: SkinConfig,

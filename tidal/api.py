@@ -413,15 +413,15 @@ def apply(character: str | Path, *, rig: str | Path | None = None, weights: str 
                 raise InputError(name, "come with --breath auto (the shot's own breath)", str(breath))
             if not Path(value).is_file():
                 raise InputError(name, "be an existing file", str(value))
-    moves = check_apply_inputs(files, options)
+    read = check_apply_inputs(files, options)
     score = None
     if str(breath) == AUTO_BREATH:
-        score = shot_score(files, options, *(None if v is None else Path(v) for v in (events, speech)))
+        score = shot_score(read, files, options, *(None if v is None else Path(v) for v in (events, speech)))
     if score is not None:
         breaths, levels = {SHOT_NAME: score}, ((SHOT_NAME, 0.0),)
         files.update({name: Path(v) for name, v in (("events", events), ("speech", speech)) if v is not None})
     else:
-        breaths, levels = _breaths(str(breath), moves)
+        breaths, levels = _breaths(str(breath), read.moves)
     cfg = RunConfig(anatomy=config.load_anatomy(), seconds=DEFAULT_SECONDS, fps=DEFAULT_FPS,
                     skin=config.load_skin_config(),
                     apply=dataclasses.replace(options, breath=levels, shot=score is not None))
